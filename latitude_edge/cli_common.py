@@ -1,0 +1,38 @@
+"""Shared plumbing for the two command-line tools.
+
+Each subcommand is a module exposing ``HELP: str``, ``add_arguments(parser)`` and
+``run(args) -> int``; a tool lists its subcommands by name and module path, so adding a command
+touches one line. Errors that users can fix (bad input files, bad options) are raised as
+:class:`UserError` and printed without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+
+class UserError(Exception):
+    """An error caused by the user's input; printed as ``error: <message>`` with exit code 2."""
+
+
+def run_tool(prog: str, description: str, commands: dict[str, str], argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` for ``prog`` whose subcommands are ``{name: module path}``; run one."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    modules = {}
+    for name, path in commands.items():
+        mod = importlib.import_module(path)
+        modules[name] = mod
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(p)
+    args = parser.parse_args(argv)
+    try:
+        return int(modules[args.command].run(args) or 0)
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

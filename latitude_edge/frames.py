@@ -1,0 +1,130 @@
+"""The map frame and its relation to the autopilot's local NED / ENU frames.
+
+Map frame: the upstream Mega-NeRF "DRB" world (x down, y right, z back). Two scalings exist:
+
+- *metric* DRB, metres: what every public API takes and returns;
+- *normalised* DRB: ``(metric - origin_drb) / pose_scale_factor``, used only inside the
+  field and renderer (upstream ``coordinates.pt``).
+
+A :class:`GeoReference` ties the map frame to the world: a WGS84 origin (latitude, longitude in
+degrees, altitude in metres, at the metric map origin ``p_drb = 0``) and the fixed rotation
+``R_ned_drb`` that maps DRB vectors to local NED at that origin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+#: DRB -> NED for the synthetic city's convention: back = south, right = east, down = down.
+R_NED_DRB_SOUTH_BACK = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+
+#: NED -> ENU (a fixed axis swap: E = N_y, N = N_x, U = -D).
+R_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Upstream ``coordinates.pt``: ``normalised = (metric - origin_drb) / pose_scale_factor``.
+
+    ``origin_drb`` is (3,) metres in DRB; ``pose_scale_factor`` is metres per normalised unit.
+    """
+
+    origin_drb: np.ndarray
+    pose_scale_factor: float
+
+    def __post_init__(self) -> None:
+        origin = np.asarray(self.origin_drb, dtype=np.float64).reshape(-1)
+        if origin.shape != (3,) or not np.all(np.isfinite(origin)):
+            raise ValueError(f"origin_drb: expected 3 finite numbers, got {self.origin_drb!r}")
+        if not (np.isfinite(self.pose_scale_factor) and self.pose_scale_factor > 0):
+            raise ValueError(f"pose_scale_factor: expected a positive number, got {self.pose_scale_factor!r}")
+        object.__setattr__(self, "origin_drb", origin)
+        object.__setattr__(self, "pose_scale_factor", float(self.pose_scale_factor))
+
+    def points_to_normalised(self, p: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+        """Metric DRB points (..., 3) -> normalised DRB points (..., 3)."""
+        return (p - _like(self.origin_drb, p)) / self.pose_scale_factor
+
+    def points_to_metric(self, p: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+        """Normalised DRB points (..., 3) -> metric DRB points (..., 3)."""
+        return p * self.pose_scale_factor + _like(self.origin_drb, p)
+
+    def pose_to_normalised(self, c2w: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+        """Metric c2w (..., 3, 4) -> normalised c2w (rotation unchanged)."""
+        out = c2w.clone() if isinstance(c2w, torch.Tensor) else np.array(c2w, dtype=np.float64, copy=True)
+        out[..., :3, 3] = self.points_to_normalised(c2w[..., :3, 3])
+        return out
+
+    def pose_to_metric(self, c2w: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+        """Normalised c2w (..., 3, 4) -> metric c2w (rotation unchanged)."""
+        out = c2w.clone() if isinstance(c2w, torch.Tensor) else np.array(c2w, dtype=np.float64, copy=True)
+        out[..., :3, 3] = self.points_to_metric(c2w[..., :3, 3])
+        return out
+
+    def altitude_to_normalised(self, down_metric: float) -> float:
+        """A metric DRB 'down' coordinate (e.g. a ray_altitude_range entry) -> normalised."""
+        return (down_metric - self.origin_drb[0]) / self.pose_scale_factor
+
+
+@dataclass(frozen=True)
+class GeoReference:
+    """WGS84 origin of the metric map frame and the rotation DRB -> local NED there.
+
+    ``latitude_deg``/``longitude_deg`` in degrees, ``altitude_m`` metres above the WGS84
+    ellipsoid (AMSL for MAVLink's SET_GPS_GLOBAL_ORIGIN), ``r_ned_drb`` (3, 3) orthonormal.
+    """
+
+    latitude_deg: float
+    longitude_deg: float
+    altitude_m: float
+    r_ned_drb: np.ndarray = field(default_factory=lambda: R_NED_DRB_SOUTH_BACK.copy())
+
+    def __post_init__(self) -> None:
+        r = np.asarray(self.r_ned_drb, dtype=np.float64)
+        if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+            raise ValueError(f"r_ned_drb: expected a proper 3x3 rotation, got {self.r_ned_drb!r}")
+        if not (-90 <= self.latitude_deg <= 90 and -180 <= self.longitude_deg <= 180):
+            raise ValueError(f"geo-reference: latitude/longitude out of range ({self.latitude_deg}, {self.longitude_deg})")
+        object.__setattr__(self, "r_ned_drb", r)
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (the tile-pack manifest and the survey side file use it)."""
+        return {
+            "latitude_deg": self.latitude_deg,
+            "longitude_deg": self.longitude_deg,
+            "altitude_m": self.altitude_m,
+            "r_ned_drb": self.r_ned_drb.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "geo_reference") -> "GeoReference":
+        """Parse :meth:`to_dict` output; errors name ``where`` and the missing key."""
+        try:
+            return cls(float(d["latitude_deg"]), float(d["longitude_deg"]), float(d["altitude_m"]), np.asarray(d["r_ned_drb"], dtype=np.float64))
+        except KeyError as e:
+            raise ValueError(f"{where}: missing key {e.args[0]!r}") from None
+
+    def points_drb_to_ned(self, p: np.ndarray) -> np.ndarray:
+        """Metric DRB points (..., 3) -> local NED metres (..., 3) at the origin."""
+        return np.asarray(p) @ self.r_ned_drb.T
+
+    def points_ned_to_drb(self, p: np.ndarray) -> np.ndarray:
+        """Local NED metres (..., 3) -> metric DRB points (..., 3)."""
+        return np.asarray(p) @ self.r_ned_drb
+
+    def points_drb_to_enu(self, p: np.ndarray) -> np.ndarray:
+        """Metric DRB points (..., 3) -> local ENU metres (..., 3)."""
+        return self.points_drb_to_ned(p) @ R_ENU_NED.T
+
+    def rotation_drb_to_ned(self, r_drb: np.ndarray) -> np.ndarray:
+        """A rotation whose output axes are DRB (e.g. c2w's R) -> the same with NED output axes."""
+        return self.r_ned_drb @ np.asarray(r_drb)
+
+
+def _like(a: np.ndarray, ref: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+    if isinstance(ref, torch.Tensor):
+        return torch.as_tensor(a, dtype=ref.dtype, device=ref.device)
+    return a
