@@ -68,6 +68,26 @@ class Normalisation:
         """A metric DRB 'down' coordinate (e.g. a ray_altitude_range entry) -> normalised."""
         return (down_metric - self.origin_drb[0]) / self.pose_scale_factor
 
+    def altitude_to_metric(self, down_normalised: float) -> float:
+        """A normalised DRB 'down' coordinate -> metric (inverse of :meth:`altitude_to_normalised`)."""
+        return down_normalised * self.pose_scale_factor + float(self.origin_drb[0])
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (map checkpoints and the tile-pack manifest use it)."""
+        return {"origin_drb": self.origin_drb.tolist(), "pose_scale_factor": self.pose_scale_factor}
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "normalisation") -> "Normalisation":
+        """Parse :meth:`to_dict` output; errors name ``where`` and the missing key."""
+        if not isinstance(d, dict):
+            raise ValueError(f"{where}: expected an object, got {type(d).__name__}")
+        try:
+            return cls(np.asarray(d["origin_drb"], dtype=np.float64), float(d["pose_scale_factor"]))
+        except KeyError as e:
+            raise ValueError(f"{where}: missing key {e.args[0]!r}") from None
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{where}: {e}") from None
+
 
 @dataclass(frozen=True)
 class GeoReference:
