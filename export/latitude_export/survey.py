@@ -1,0 +1,213 @@
+"""Flight planning over the synthetic city: survey (map-building) and test flights.
+
+Frames and units: metric DRB map frame (x down, y right = east, z back = south; ground at
+x = 0, so a camera at altitude a has x = -a), metres and radians unless a name says ``_deg``.
+Poses are c2w (3, 4) ``[R | t]`` with camera axes (right, up, back), looking along -z.
+Headings are compass bearings (0 = north = -z, pi/2 = east = +y); tilt is the angle of the
+optical axis off nadir.
+
+The survey flies serpentine ("lawnmower") lines at several altitude layers, crossing the
+line direction between layers, with nadir and oblique cameras of random heading and small
+roll/pitch jitter. A test flight flies other lines (diagonal, at altitudes between the survey
+layers) with the camera heading along the track and test-kind lighting. Everything is
+deterministic from the seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from latitude_edge.camera import PinholeCamera
+from latitude_edge.dataset.layout import SIZE_DIVISOR
+from latitude_edge.geometry import so3_exp
+from latitude_edge.sim.lighting import Lighting
+
+#: Horizontal clearance between the outermost flight lines and the city's edge (fraction).
+EDGE_MARGIN = 0.12
+#: Least height of any camera above the tallest building (metres).
+CLEARANCE_M = 8.0
+#: Roll/pitch jitter: standard deviation and clip (radians).
+JITTER_SIGMA = math.radians(1.5)
+JITTER_CLIP = math.radians(4.0)
+#: Position jitter (metres, per axis).
+POSITION_SIGMA_M = 1.0
+
+
+@dataclass(frozen=True)
+class FlightPreset:
+    """Image size and flight pattern of one preset.
+
+    ``altitudes_m``: survey layers above ground; ``lines`` x ``shots_per_line`` images per
+    layer; every image at ``hfov_deg`` horizontal field of view with the principal point at
+    the centre; ``nadir_fraction`` of survey images look straight down, the rest are oblique
+    with tilt in ``oblique_tilt_deg``. ``val_count`` survey images (spread along the flight)
+    go to val. The test flight: ``test_altitudes_m`` layers of ``test_lines`` x
+    ``test_shots_per_line`` images with tilt in ``test_tilt_deg``.
+    """
+
+    name: str
+    width: int
+    height: int
+    hfov_deg: float
+    altitudes_m: tuple[float, ...]
+    lines: int
+    shots_per_line: int
+    val_count: int
+    nadir_fraction: float
+    oblique_tilt_deg: tuple[float, float]
+    test_altitudes_m: tuple[float, ...]
+    test_lines: int
+    test_shots_per_line: int
+    test_tilt_deg: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        if self.width % SIZE_DIVISOR or self.height % SIZE_DIVISOR:
+            raise ValueError(f"preset {self.name}: image size {self.width}x{self.height} must be divisible by {SIZE_DIVISOR}")
+        if not 0 < self.val_count < self.survey_count:
+            raise ValueError(f"preset {self.name}: val_count must be in 1..{self.survey_count - 1}")
+
+    @property
+    def survey_count(self) -> int:
+        """Images in a survey (train + val)."""
+        return len(self.altitudes_m) * self.lines * self.shots_per_line
+
+    @property
+    def test_count(self) -> int:
+        """Images in a test flight."""
+        return len(self.test_altitudes_m) * self.test_lines * self.test_shots_per_line
+
+    def camera(self) -> PinholeCamera:
+        """The undistorted pinhole camera of every image (square pixels, centred principal point)."""
+        f = self.width / 2 / math.tan(math.radians(self.hfov_deg) / 2)
+        return PinholeCamera(self.width, self.height, f, f, self.width / 2, self.height / 2)
+
+
+PRESETS: dict[str, FlightPreset] = {
+    # 3 x 6 x 18 = 324 images: 300 train + 24 val at 480x240 (the paper's regressor size).
+    "default": FlightPreset("default", 480, 240, 70.0, (45.0, 65.0, 85.0), 6, 18, 24, 0.4, (30.0, 45.0),
+                            (55.0, 75.0), 3, 8, (0.0, 40.0)),
+    # 2 x 4 x 6 = 48 images: 42 train + 6 val at 160x80, for tests.
+    "small": FlightPreset("small", 160, 80, 70.0, (50.0, 80.0), 4, 6, 6, 0.4, (30.0, 45.0),
+                          (65.0,), 2, 4, (0.0, 40.0)),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Shot:
+    """One planned image: file ``name`` (stem), ``split``, metric DRB ``c2w`` (3, 4),
+    ``lighting``, ``tilt_deg`` off nadir and a descriptive ``original_name``."""
+
+    name: str
+    split: str
+    c2w: np.ndarray
+    lighting: Lighting
+    tilt_deg: float
+    original_name: str
+
+
+def camera_rotation(heading: float, tilt: float) -> np.ndarray:
+    """c2w rotation (3, 3) in DRB of a camera looking ``tilt`` off nadir toward compass
+    ``heading`` (radians), image top toward the heading (for nadir: the heading is "up")."""
+    h = np.array([0.0, math.sin(heading), -math.cos(heading)])
+    down = np.array([1.0, 0.0, 0.0])
+    view = math.cos(tilt) * down + math.sin(tilt) * h
+    up = -math.sin(tilt) * down + math.cos(tilt) * h
+    right = np.cross(view, up)
+    return np.stack([right, up, -view], axis=1)
+
+
+def altitude_range_m(max_height_m: float) -> tuple[float, float]:
+    """Suggested ``ray_altitude_range`` (metric DRB down ``[top, ground]``): 5 m above the
+    tallest building to 2 m below the ground plane x = 0."""
+    return (-(float(max_height_m) + 5.0), 2.0)
+
+
+def plan_survey(extent_m: float, max_height_m: float, preset: FlightPreset, seed: int) -> list[Shot]:
+    """Survey over a city of half-size ``extent_m`` (footprint y, z in [-extent, extent]).
+
+    Layer k flies ``preset.lines`` serpentine lines along z (k even) or y (k odd); each image
+    is nadir (random yaw) or oblique (random heading, turned toward the city if its ground
+    target would fall outside). Lighting ("survey" kind) is sampled per line. Every
+    ``~N / val_count``-th image goes to val.
+    """
+    rng = np.random.default_rng([seed, 1])
+    tracks = [(alt, k * math.pi / 2) for k, alt in enumerate(_checked_altitudes(preset.altitudes_m, max_height_m))]
+    n = preset.survey_count
+    val = set(np.round(np.linspace(0, n - 1, preset.val_count + 2)[1:-1]).astype(int).tolist())
+    shots = []
+    for i, (alt, line, k, pos, _) in enumerate(_lawnmower(extent_m, tracks, preset.lines, preset.shots_per_line)):
+        if k == 0:
+            lighting = Lighting.sample(rng, "survey")
+        if rng.random() < preset.nadir_fraction:
+            tilt, heading, mode = 0.0, rng.uniform(0, 2 * math.pi), "nadir"
+        else:
+            tilt, mode = math.radians(rng.uniform(*preset.oblique_tilt_deg)), "oblique"
+            heading = _toward_city(pos, alt, tilt, rng.uniform(0, 2 * math.pi), extent_m)
+        c2w = _pose(rng, pos, alt, heading, tilt)
+        name = f"{i:06d}"
+        shots.append(Shot(name, "val" if i in val else "train", c2w, lighting, math.degrees(tilt),
+                          f"survey_alt{alt:03.0f}_line{line:02d}_shot{k:03d}_{mode}.png"))
+    return shots
+
+
+def plan_test_flight(extent_m: float, max_height_m: float, preset: FlightPreset, seed: int) -> list[Shot]:
+    """A test flight (split ``test``) that the survey did not fly: diagonal serpentine lines
+    (about 30-60 deg to the survey's) at ``preset.test_altitudes_m``, camera heading along the
+    track (+-20 deg; reversed where it would look out of the city), tilt uniform in
+    ``preset.test_tilt_deg``, "test"-kind lighting per line."""
+    rng = np.random.default_rng([seed, 2])
+    alts = _checked_altitudes(preset.test_altitudes_m, max_height_m)
+    tracks = [(alt, rng.uniform(math.radians(30), math.radians(60)) + k * math.pi / 2) for k, alt in enumerate(alts)]
+    shots = []
+    for i, (alt, line, k, pos, travel) in enumerate(_lawnmower(extent_m, tracks, preset.test_lines, preset.test_shots_per_line)):
+        if k == 0:
+            lighting = Lighting.sample(rng, "test")
+        tilt = math.radians(rng.uniform(*preset.test_tilt_deg))
+        heading = _toward_city(pos, alt, tilt, travel + math.radians(rng.normal(0.0, 20.0)), extent_m)
+        shots.append(Shot(f"{i:06d}", "test", _pose(rng, pos, alt, heading, tilt), lighting, math.degrees(tilt),
+                          f"test_alt{alt:03.0f}_line{line:02d}_shot{k:03d}.png"))
+    return shots
+
+
+def _checked_altitudes(altitudes: tuple[float, ...], max_height_m: float) -> tuple[float, ...]:
+    low = min(altitudes)
+    if low < max_height_m + CLEARANCE_M:
+        raise ValueError(f"flight altitude {low} m is less than {CLEARANCE_M} m above the tallest building ({max_height_m} m)")
+    return altitudes
+
+
+def _lawnmower(extent_m: float, tracks: list[tuple[float, float]], lines: int, shots: int):
+    """Yield ``(altitude, line, shot, (y, z), travel heading)`` for serpentine lines.
+
+    Each track ``(altitude, angle)`` covers the largest square at ``angle`` (compass bearing of
+    the lines) that fits inside the footprint shrunk by ``EDGE_MARGIN``; consecutive lines run
+    in opposite directions.
+    """
+    reach = extent_m * (1 - EDGE_MARGIN)
+    for alt, angle in tracks:
+        half = reach / (abs(math.cos(angle)) + abs(math.sin(angle)))
+        along = np.array([math.sin(angle), -math.cos(angle)])  # (y, z) of the bearing
+        across = np.array([along[1], -along[0]])
+        for j, offset in enumerate(np.linspace(-half, half, lines)):
+            sign = 1.0 if j % 2 == 0 else -1.0
+            for k, s in enumerate(np.linspace(-half, half, shots)):
+                yield alt, j, k, offset * across + sign * s * along, angle if sign > 0 else angle + math.pi
+
+
+def _toward_city(pos: np.ndarray, alt: float, tilt: float, heading: float, extent_m: float) -> float:
+    """``heading``, or its opposite if the optical axis would meet the ground outside the city."""
+    reach = alt * math.tan(tilt)
+    target = pos + reach * np.array([math.sin(heading), -math.cos(heading)])
+    return heading if np.all(np.abs(target) <= extent_m) else heading + math.pi
+
+
+def _pose(rng: np.random.Generator, pos: np.ndarray, alt: float, heading: float, tilt: float) -> np.ndarray:
+    """c2w (3, 4) at ``pos`` (y, z) and ``alt`` with position and roll/pitch jitter."""
+    w = np.clip(rng.normal(0.0, JITTER_SIGMA, 2), -JITTER_CLIP, JITTER_CLIP)
+    jitter = so3_exp(torch.tensor([0.0, w[0], w[1]], dtype=torch.float64)).numpy()  # about horizontal world axes
+    t = np.array([-alt, pos[0], pos[1]]) + rng.normal(0.0, POSITION_SIGMA_M, 3)
+    return np.concatenate([jitter @ camera_rotation(heading, tilt), t[:, None]], axis=1)
