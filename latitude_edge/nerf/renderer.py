@@ -123,8 +123,10 @@ class MapRenderer:
     def _param(self) -> torch.Tensor:
         return next(self.model.parameters())
 
-    def _rays(self, camera: PinholeCamera, c2w_metric: torch.Tensor | np.ndarray,
-              uv: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def rays(self, camera: PinholeCamera, c2w_metric: torch.Tensor | np.ndarray,
+             uv: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised-DRB ``origins`` and unit ``dirs`` (N, 3), in the model's dtype and device, for
+        pixels ``uv`` (N, 2) (default: every pixel centre) of ``camera`` at metric ``c2w_metric``."""
         c2w = torch.as_tensor(c2w_metric)
         if c2w.shape != (3, 4):
             raise ValueError(f"c2w_metric: expected a (3, 4) [R | t] matrix, got shape {tuple(c2w.shape)}")
@@ -149,7 +151,7 @@ class MapRenderer:
                      appearance: int | torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
         """Full image at ``c2w_metric`` (3, 4) metric DRB: ``rgb`` float32 (H, W, 3) in [0, 1],
         ``depth_m`` float32 (H, W) metres along each ray. No gradients; deterministic."""
-        origins, dirs = self._rays(camera, c2w_metric, None)
+        origins, dirs = self.rays(camera, c2w_metric, None)
         app = self._appearance(appearance)
         batch = max(1, _IMAGE_BATCH_POINTS // (self.sampling.coarse_samples + self.sampling.fine_samples))
         rgb, depth = [], []
@@ -172,7 +174,7 @@ class MapRenderer:
         deterministically; differentiable w.r.t. ``c2w_metric`` and a float ``appearance``.
         Freeze the field (``model.requires_grad_(False)``) when only those gradients are needed.
         """
-        origins, dirs = self._rays(camera, c2w_metric, uv)
+        origins, dirs = self.rays(camera, c2w_metric, uv)
         out = render_rays(self.model, origins, dirs, self._appearance(appearance), self.sampling,
                           xyz_band_weights, dir_band_weights, cells, chunk=self.chunk)
         return out.rgb, out.depth * self.normalisation.pose_scale_factor
