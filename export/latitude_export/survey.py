@@ -2,6 +2,8 @@
 
 Frames and units: metric DRB map frame (x down, y right = east, z back = south; ground at
 x = 0, so a camera at altitude a has x = -a), metres and radians unless a name says ``_deg``.
+Altitudes are above the ground plane; a camera whose layer altitude leaves less than
+``CLEARANCE_M`` above the buildings within ``CLEARANCE_RADIUS_M`` climbs to that clearance.
 Poses are c2w (3, 4) ``[R | t]`` with camera axes (right, up, back), looking along -z.
 Headings are compass bearings (0 = north = -z, pi/2 = east = +y); tilt is the angle of the
 optical axis off nadir.
@@ -15,6 +17,7 @@ deterministic from the seed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -24,12 +27,14 @@ import torch
 from latitude_edge.camera import PinholeCamera
 from latitude_edge.dataset.layout import SIZE_DIVISOR
 from latitude_edge.geometry import so3_exp
+from latitude_edge.sim.city import City
 from latitude_edge.sim.lighting import Lighting
 
 #: Horizontal clearance between the outermost flight lines and the city's edge (fraction).
 EDGE_MARGIN = 0.12
-#: Least height of any camera above the tallest building (metres).
+#: Least height of a camera above any structure within ``CLEARANCE_RADIUS_M`` (metres).
 CLEARANCE_M = 8.0
+CLEARANCE_RADIUS_M = 6.0
 #: Roll/pitch jitter: standard deviation and clip (radians).
 JITTER_SIGMA = math.radians(1.5)
 JITTER_CLIP = math.radians(4.0)
@@ -126,58 +131,48 @@ def altitude_range_m(max_height_m: float) -> tuple[float, float]:
     return (-(float(max_height_m) + 5.0), 2.0)
 
 
-def plan_survey(extent_m: float, max_height_m: float, preset: FlightPreset, seed: int) -> list[Shot]:
-    """Survey over a city of half-size ``extent_m`` (footprint y, z in [-extent, extent]).
+def plan_survey(city: City, preset: FlightPreset, seed: int) -> list[Shot]:
+    """Survey over ``city`` (footprint y, z in [-extent_m, extent_m]).
 
     Layer k flies ``preset.lines`` serpentine lines along z (k even) or y (k odd); each image
-    is nadir (random yaw) or oblique (random heading, turned toward the city if its ground
-    target would fall outside). Lighting ("survey" kind) is sampled per line. Every
+    is nadir (random yaw) or oblique (random heading, turned by a multiple of 90 deg where its
+    ground target would fall outside the city). Lighting ("survey" kind) is sampled per line. Every
     ``~N / val_count``-th image goes to val.
     """
     rng = np.random.default_rng([seed, 1])
-    tracks = [(alt, k * math.pi / 2) for k, alt in enumerate(_checked_altitudes(preset.altitudes_m, max_height_m))]
+    tracks = [(alt, k * math.pi / 2) for k, alt in enumerate(preset.altitudes_m)]
     n = preset.survey_count
     val = set(np.round(np.linspace(0, n - 1, preset.val_count + 2)[1:-1]).astype(int).tolist())
     shots = []
-    for i, (alt, line, k, pos, _) in enumerate(_lawnmower(extent_m, tracks, preset.lines, preset.shots_per_line)):
+    for i, (alt, line, k, pos, _) in enumerate(_lawnmower(city.extent_m, tracks, preset.lines, preset.shots_per_line)):
         if k == 0:
             lighting = Lighting.sample(rng, "survey")
         if rng.random() < preset.nadir_fraction:
             tilt, heading, mode = 0.0, rng.uniform(0, 2 * math.pi), "nadir"
         else:
             tilt, mode = math.radians(rng.uniform(*preset.oblique_tilt_deg)), "oblique"
-            heading = _toward_city(pos, alt, tilt, rng.uniform(0, 2 * math.pi), extent_m)
-        c2w = _pose(rng, pos, alt, heading, tilt)
-        name = f"{i:06d}"
-        shots.append(Shot(name, "val" if i in val else "train", c2w, lighting, math.degrees(tilt),
-                          f"survey_alt{alt:03.0f}_line{line:02d}_shot{k:03d}_{mode}.png"))
-    return shots
+            heading = _toward_city(pos, alt, tilt, rng.uniform(0, 2 * math.pi), city.extent_m)
+        shots.append(Shot(f"{i:06d}", "val" if i in val else "train", _pose(rng, pos, alt, heading, tilt), lighting,
+                          math.degrees(tilt), f"survey_alt{alt:03.0f}_line{line:02d}_shot{k:03d}_{mode}.png"))
+    return _lifted(city, shots)
 
 
-def plan_test_flight(extent_m: float, max_height_m: float, preset: FlightPreset, seed: int) -> list[Shot]:
+def plan_test_flight(city: City, preset: FlightPreset, seed: int) -> list[Shot]:
     """A test flight (split ``test``) that the survey did not fly: diagonal serpentine lines
     (about 30-60 deg to the survey's) at ``preset.test_altitudes_m``, camera heading along the
-    track (+-20 deg; reversed where it would look out of the city), tilt uniform in
+    track (+-20 deg; turned where it would look out of the city), tilt uniform in
     ``preset.test_tilt_deg``, "test"-kind lighting per line."""
     rng = np.random.default_rng([seed, 2])
-    alts = _checked_altitudes(preset.test_altitudes_m, max_height_m)
-    tracks = [(alt, rng.uniform(math.radians(30), math.radians(60)) + k * math.pi / 2) for k, alt in enumerate(alts)]
+    tracks = [(alt, rng.uniform(math.radians(30), math.radians(60)) + k * math.pi / 2) for k, alt in enumerate(preset.test_altitudes_m)]
     shots = []
-    for i, (alt, line, k, pos, travel) in enumerate(_lawnmower(extent_m, tracks, preset.test_lines, preset.test_shots_per_line)):
+    for i, (alt, line, k, pos, travel) in enumerate(_lawnmower(city.extent_m, tracks, preset.test_lines, preset.test_shots_per_line)):
         if k == 0:
             lighting = Lighting.sample(rng, "test")
         tilt = math.radians(rng.uniform(*preset.test_tilt_deg))
-        heading = _toward_city(pos, alt, tilt, travel + math.radians(rng.normal(0.0, 20.0)), extent_m)
+        heading = _toward_city(pos, alt, tilt, travel + math.radians(rng.normal(0.0, 20.0)), city.extent_m)
         shots.append(Shot(f"{i:06d}", "test", _pose(rng, pos, alt, heading, tilt), lighting, math.degrees(tilt),
                           f"test_alt{alt:03.0f}_line{line:02d}_shot{k:03d}.png"))
-    return shots
-
-
-def _checked_altitudes(altitudes: tuple[float, ...], max_height_m: float) -> tuple[float, ...]:
-    low = min(altitudes)
-    if low < max_height_m + CLEARANCE_M:
-        raise ValueError(f"flight altitude {low} m is less than {CLEARANCE_M} m above the tallest building ({max_height_m} m)")
-    return altitudes
+    return _lifted(city, shots)
 
 
 def _lawnmower(extent_m: float, tracks: list[tuple[float, float]], lines: int, shots: int):
@@ -199,15 +194,32 @@ def _lawnmower(extent_m: float, tracks: list[tuple[float, float]], lines: int, s
 
 
 def _toward_city(pos: np.ndarray, alt: float, tilt: float, heading: float, extent_m: float) -> float:
-    """``heading``, or its opposite if the optical axis would meet the ground outside the city."""
+    """``heading`` turned by the first of 0, 180, 90, 270 deg that makes the optical axis meet
+    the ground inside the city; if none does, the one whose ground point is nearest to it."""
+    turns = [heading + k * math.pi / 2 for k in (0, 2, 1, 3)]
     reach = alt * math.tan(tilt)
-    target = pos + reach * np.array([math.sin(heading), -math.cos(heading)])
-    return heading if np.all(np.abs(target) <= extent_m) else heading + math.pi
+    off = [float(np.abs(pos + reach * np.array([math.sin(h), -math.cos(h)])).max()) for h in turns]
+    inside = [h for h, o in zip(turns, off) if o <= extent_m]
+    return inside[0] if inside else turns[int(np.argmin(off))]
 
 
 def _pose(rng: np.random.Generator, pos: np.ndarray, alt: float, heading: float, tilt: float) -> np.ndarray:
-    """c2w (3, 4) at ``pos`` (y, z) and ``alt`` with position and roll/pitch jitter."""
+    """c2w (3, 4) near ``pos`` (y, z) and ``alt`` with position and roll/pitch jitter."""
     w = np.clip(rng.normal(0.0, JITTER_SIGMA, 2), -JITTER_CLIP, JITTER_CLIP)
     jitter = so3_exp(torch.tensor([0.0, w[0], w[1]], dtype=torch.float64)).numpy()  # about horizontal world axes
     t = np.array([-alt, pos[0], pos[1]]) + rng.normal(0.0, POSITION_SIGMA_M, 3)
     return np.concatenate([jitter @ camera_rotation(heading, tilt), t[:, None]], axis=1)
+
+
+def _lifted(city: City, shots: list[Shot]) -> list[Shot]:
+    """``shots`` with each camera raised to ``CLEARANCE_M`` above the highest structure within
+    ``CLEARANCE_RADIUS_M`` (a 5 x 5 grid of height samples) where it is lower."""
+    ring = np.linspace(-CLEARANCE_RADIUS_M, CLEARANCE_RADIUS_M, 5)
+    t = np.stack([s.c2w[:, 3] for s in shots])
+    below = city.height_at(t[:, 1, None, None] + ring[:, None], t[:, 2, None, None] + ring[None, :]).max(axis=(1, 2))
+    out = []
+    for shot, floor in zip(shots, below):
+        c2w = shot.c2w.copy()
+        c2w[0, 3] = min(c2w[0, 3], -(floor + CLEARANCE_M))
+        out.append(dataclasses.replace(shot, c2w=c2w))
+    return out

@@ -1,0 +1,192 @@
+"""``latitude-export synth``: render a survey or a test flight of the synthetic city into a dataset.
+
+Output: the upstream Mega-NeRF layout (``latitude_edge.dataset``) with our side data (metric
+depth, per-image lighting, geo-reference, city seed/preset, ``ray_altitude_range_m``) and a
+``preview.png`` of a few frames. A test flight (split ``test``) reuses the ``coordinates.pt`` of
+the survey given with ``--like`` so both share one normalisation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from latitude_edge.cli_common import UserError
+from latitude_edge.dataset import Dataset, DatasetError, load_dataset
+from latitude_edge.dataset.layout import COORDINATES_FILE, SIDE_FILE
+from latitude_edge.dataset.metadata import parse_coordinates
+from latitude_edge.dataset.side_file import SideInfo
+from latitude_edge.dataset.torch_files import load_pt
+from latitude_edge.frames import R_NED_DRB_SOUTH_BACK, GeoReference, Normalisation
+from latitude_edge.sim.city import City
+from latitude_edge.sim.city_renderer import render_rgbd
+
+from ..dataset_writer import DatasetWriter, normalisation_for_poses
+from ..survey import PRESETS, Shot, altitude_range_m, plan_survey, plan_test_flight
+
+HELP = "Render a survey (or a test flight) of the synthetic city into a Mega-NeRF dataset."
+
+#: WGS84 origin of the synthetic city's metric map frame (Zurich), back = south, right = east.
+SYNTH_GEO_REFERENCE = GeoReference(47.3769, 8.5417, 408.0, R_NED_DRB_SOUTH_BACK)
+PREVIEW_FILE = "preview.png"
+
+
+@dataclass(frozen=True)
+class SynthResult:
+    """What :func:`synthesise` wrote: the dataset read back, and the render time (seconds)."""
+
+    dataset: Dataset
+    seconds: float
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seed", type=int, default=0, help="city and flight seed (default 0)")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="default",
+                        help="city and flight size: small (tests) or default (default)")
+    parser.add_argument("--out", type=Path, required=True, help="new (or empty) output directory")
+    parser.add_argument("--kind", choices=("survey", "test-flight"), default="survey",
+                        help="survey: train + val images; test-flight: a different flight, split test (needs --like)")
+    parser.add_argument("--like", type=Path, help="survey directory whose coordinates.pt the test flight reuses")
+    parser.add_argument("--supersample", type=int, default=2, help="renderer supersampling per axis (default 2)")
+    parser.add_argument("--max-images", type=int, help="render only this many images, thinned evenly per split (smoke runs)")
+
+
+def run(args: argparse.Namespace) -> int:
+    result = synthesise(args.seed, args.preset, args.out, args.kind, args.like, args.supersample, args.max_images)
+    ds = result.dataset
+    counts = ", ".join(f"{len(ds.split(s))} {s}" for s in ("train", "val", "test") if ds.split(s))
+    cam = ds.records[0].camera
+    n = ds.normalisation
+    print(f"wrote {ds.root}: {args.kind} of city seed {args.seed} ({args.preset}), {counts} images at {cam.width}x{cam.height}")
+    print(f"  coordinates.pt: origin_drb {np.round(n.origin_drb, 2).tolist()} m, pose_scale_factor {n.pose_scale_factor:.2f} m")
+    print(f"  ray_altitude_range_m {list(ds.ray_altitude_range_m)}, depth and lighting in {SIDE_FILE}, preview {ds.root / PREVIEW_FILE}")
+    print(f"  rendered in {result.seconds:.1f} s ({len(ds) / max(result.seconds, 1e-9):.2f} images/s, supersample {args.supersample})")
+    return 0
+
+
+def synthesise(seed: int, preset: str, out: Path, kind: str = "survey", like: Path | None = None,
+               supersample: int = 2, max_images: int | None = None, progress: TextIO = sys.stderr) -> SynthResult:
+    """Generate city ``seed``/``preset``, plan the flight, render and write it to ``out``.
+
+    ``kind`` "survey" writes train + val with a fresh normalisation; "test-flight" writes split
+    test with the normalisation of the survey at ``like`` (same city required). Returns the
+    dataset read back with :func:`load_dataset` (so the output is checked) and the render time.
+    """
+    if preset not in PRESETS:
+        raise UserError(f"--preset: expected one of {sorted(PRESETS)}, got {preset!r}")
+    if supersample < 1 or (max_images is not None and max_images < 2):
+        raise UserError("--supersample must be >= 1 and --max-images >= 2")
+    flight = PRESETS[preset]
+    city = City.generate(seed, preset)
+    if kind == "survey":
+        shots = plan_survey(city, flight, seed)
+    elif kind == "test-flight":
+        shots = plan_test_flight(city, flight, seed)
+    else:
+        raise UserError(f"--kind: expected survey or test-flight, got {kind!r}")
+    shots = _thinned(shots, max_images) if max_images else shots
+    if kind == "test-flight":
+        if like is None:
+            raise UserError("--kind test-flight needs --like SURVEY_DIR (the survey whose normalisation it shares)")
+        normalisation = _survey_normalisation(Path(like), seed, preset)
+    else:
+        normalisation = normalisation_for_poses(np.stack([s.c2w for s in shots]))
+    side = SideInfo(kind=kind, geo_reference=SYNTH_GEO_REFERENCE, city_seed=seed, city_preset=preset,
+                    ray_altitude_range_m=altitude_range_m(city.max_height_m), has_depth=True)
+    try:
+        writer = DatasetWriter(Path(out), normalisation, side)
+    except FileExistsError as e:
+        raise UserError(str(e)) from None
+    camera = flight.camera()
+    start = time.monotonic()
+    for i, shot in enumerate(shots):
+        rgb, depth = render_rgbd(city, camera, shot.c2w, shot.lighting, supersample=supersample)
+        try:
+            writer.add(shot.name, shot.split, camera, shot.c2w, rgb, depth, shot.lighting.to_dict(), shot.original_name)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        _report(progress, i + 1, len(shots), time.monotonic() - start)
+    seconds = time.monotonic() - start
+    writer.close()
+    dataset = load_dataset(Path(out), ("test",) if kind == "test-flight" else ("train", "val"))
+    write_preview(dataset, Path(out) / PREVIEW_FILE)
+    return SynthResult(dataset, seconds)
+
+
+def write_preview(dataset: Dataset, path: Path, count: int = 6) -> None:
+    """PNG of up to ``count`` frames, half the most nadir and half the most oblique, evenly
+    spread along the flight, titled with name, altitude (m) and tilt off nadir (deg)."""
+    tilts = np.array([_tilt_deg(r.c2w_metric) for r in dataset.records])
+    order = np.argsort(tilts, kind="stable")
+    pools = [order[: len(order) // 2], order[len(order) // 2:]]
+    picks = []
+    for pool, k in zip(pools, (count // 2, count - count // 2)):
+        pool = np.sort(pool)
+        picks += pool[np.round(np.linspace(0, len(pool) - 1, min(k, len(pool)))).astype(int)].tolist()
+    cols = min(3, len(picks))
+    rows = math.ceil(len(picks) / cols)
+    cam = dataset.records[0].camera
+    fig = Figure(figsize=(cols * 4.0, rows * (4.0 * cam.height / cam.width + 0.4)))
+    axes = fig.subplots(rows, cols, squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, i in zip(axes.ravel(), picks):
+        r = dataset.records[i]
+        ax.imshow(dataset.load_rgb(r))
+        ax.set_title(f"{r.split}/{r.name}  alt {-r.c2w_metric[0, 3]:.0f} m  tilt {tilts[i]:.0f}\N{DEGREE SIGN}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def _tilt_deg(c2w: np.ndarray) -> float:
+    """Angle (deg) of the optical axis (-z of the camera) off the DRB down axis."""
+    return math.degrees(math.acos(float(np.clip(-c2w[0, 2], -1.0, 1.0))))
+
+
+def _thinned(shots: list[Shot], limit: int) -> list[Shot]:
+    """About ``limit`` shots, evenly spread within each split, at least one per split."""
+    out = []
+    for split in dict.fromkeys(s.split for s in shots):
+        group = [s for s in shots if s.split == split]
+        k = max(1, round(limit * len(group) / len(shots)))
+        out += [group[i] for i in np.unique(np.round(np.linspace(0, len(group) - 1, k)).astype(int))]
+    return sorted(out, key=lambda s: s.name)
+
+
+def _survey_normalisation(like: Path, seed: int, preset: str) -> Normalisation:
+    """The normalisation of the survey at ``like``, after checking it shows the same city."""
+    side_path = like / SIDE_FILE
+    if not side_path.is_file():
+        raise UserError(f"--like {like}: no {SIDE_FILE}; expected a survey written by 'latitude-export synth'")
+    path = like / COORDINATES_FILE
+    try:
+        side = SideInfo.read(side_path)
+        normalisation = parse_coordinates(load_pt(path, str(path)), str(path))
+    except DatasetError as e:
+        raise UserError(f"--like {like}: {e}") from None
+    if side.kind != "survey" or (side.city_seed, side.city_preset) != (seed, preset):
+        raise UserError(f"--like {like}: a {side.kind} of city seed {side.city_seed} ({side.city_preset}); "
+                        f"expected a survey of seed {seed} ({preset})")
+    return normalisation
+
+
+def _report(stream: TextIO, done: int, total: int, elapsed: float) -> None:
+    """Progress line: count/total, images/s and ETA (overwritten in place on a terminal)."""
+    tty = stream.isatty()
+    if not (tty or done == total or done % max(1, total // 10) == 0):
+        return
+    rate = done / max(elapsed, 1e-9)
+    eta = (total - done) / rate if rate > 0 else float("inf")
+    line = f"synth: {done}/{total} images  {rate:.2f} images/s  ETA {eta:.0f} s"
+    stream.write(f"\r{line}" if tty else f"{line}\n")
+    if tty and done == total:
+        stream.write("\n")
+    stream.flush()

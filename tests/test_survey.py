@@ -1,0 +1,111 @@
+"""Survey / test-flight planning and the ``synth`` command end to end (small city)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from latitude_edge.sim.city import City
+from latitude_export.dataset_writer import normalisation_for_poses
+from latitude_export.survey import CLEARANCE_M, PRESETS, camera_rotation, plan_survey, plan_test_flight
+
+
+@pytest.fixture(scope="module")
+def small_city() -> City:
+    return City.generate(0, "small")
+
+
+@pytest.fixture(scope="module")
+def default_city() -> City:
+    return City.generate(0, "default")
+
+
+def _tilt_deg(c2w: np.ndarray) -> float:
+    return math.degrees(math.acos(np.clip(-c2w[0, 2], -1, 1)))
+
+
+def _optical_heading(c2w: np.ndarray) -> float:
+    """Compass bearing of the image-up (nadir) or viewing (oblique) direction, radians in [0, 2pi)."""
+    v = c2w[:, 1] if _tilt_deg(c2w) < 10 else -c2w[:, 2]
+    return math.atan2(v[1], -v[2]) % (2 * math.pi)
+
+
+def test_camera_rotation_axes():
+    r = camera_rotation(0.0, 0.0)  # nadir, image top to the north
+    assert np.allclose(r[:, 0], [0, 1, 0]) and np.allclose(r[:, 1], [0, 0, -1]) and np.allclose(r[:, 2], [-1, 0, 0])
+    r = camera_rotation(math.pi / 2, math.radians(30))  # oblique toward the east
+    assert np.allclose(-r[:, 2], [math.cos(math.radians(30)), math.sin(math.radians(30)), 0])
+    assert r[0, 1] < 0  # image up points upward
+    assert np.allclose(r.T @ r, np.eye(3)) and np.isclose(np.linalg.det(r), 1)
+
+
+def test_default_survey_size_altitudes_and_views(default_city):
+    preset = PRESETS["default"]
+    shots = plan_survey(default_city, preset, 0)
+    splits = [s.split for s in shots]
+    assert splits.count("train") >= 200 and splits.count("val") >= 20
+    assert (preset.width, preset.height) == (480, 240) and preset.width % 4 == 0 and preset.height % 4 == 0
+    cam = preset.camera()
+    assert math.isclose(2 * math.degrees(math.atan(cam.width / 2 / cam.fx)), 70.0) and (cam.cx, cam.cy) == (240, 120)
+    t = np.stack([s.c2w[:, 3] for s in shots])
+    alt = -t[:, 0]
+    assert alt.min() >= 40 and alt.max() <= 92
+    assert len(np.unique(np.round(alt / 20))) >= 3  # several layers
+    ground = default_city.height_at(t[:, 1], t[:, 2])
+    assert np.all(alt - ground >= CLEARANCE_M - 1e-9)
+    tilts = np.array([_tilt_deg(s.c2w) for s in shots])
+    assert np.abs(tilts - [s.tilt_deg for s in shots]).max() < 6.0  # jitter only
+    nadir, oblique = tilts < 8, (tilts > 25) & (tilts < 50)
+    assert nadir.mean() > 0.25 and oblique.mean() > 0.4 and (nadir | oblique).all()
+    headings = np.array([_optical_heading(s.c2w) for s in shots])
+    for mask in (nadir, oblique):
+        assert len(np.unique((headings[mask] // (math.pi / 2)).astype(int))) == 4  # every quadrant
+    for s in shots:
+        r = s.c2w[:, :3]
+        assert np.allclose(r.T @ r, np.eye(3), atol=1e-12) and np.linalg.det(r) > 0
+
+
+def test_val_images_spread_over_area_and_layers(default_city):
+    shots = plan_survey(default_city, PRESETS["default"], 0)
+    val = np.stack([s.c2w[:, 3] for s in shots if s.split == "val"])
+    extent = default_city.extent_m
+    assert np.ptp(val[:, 1]) > extent and np.ptp(val[:, 2]) > extent
+    assert len({s.original_name.split("_")[1] for s in shots if s.split == "val"}) == 3
+
+
+def test_oblique_views_look_at_the_city(small_city):
+    for s in plan_survey(small_city, PRESETS["small"], 3):
+        if s.tilt_deg > 0:
+            d = -s.c2w[:, 2]
+            hit = s.c2w[:, 3] + d * (-s.c2w[0, 3] / d[0])
+            assert np.abs(hit[1:]).max() < small_city.extent_m * 1.1
+
+
+def test_planning_is_deterministic_per_seed(small_city):
+    preset = PRESETS["small"]
+    a, b, c = (plan_survey(small_city, preset, seed) for seed in (5, 5, 6))
+    assert all(np.array_equal(x.c2w, y.c2w) and x.lighting == y.lighting for x, y in zip(a, b))
+    assert not np.allclose(np.stack([x.c2w for x in a]), np.stack([x.c2w for x in c]))
+    small = [s.split for s in a]
+    assert (small.count("train"), small.count("val")) == (42, 6) and (preset.width, preset.height) == (160, 80)
+
+
+def test_test_flight_differs_from_survey_and_fits_its_normalisation(default_city):
+    preset = PRESETS["default"]
+    survey = plan_survey(default_city, preset, 0)
+    test = plan_test_flight(default_city, preset, 0)
+    assert len(test) == preset.test_count and {s.split for s in test} == {"test"}
+    norm = normalisation_for_poses(np.stack([s.c2w for s in survey]))
+    assert np.abs(norm.pose_to_normalised(np.stack([s.c2w for s in test]))).max() <= 1.0
+    # lines are diagonal (the survey's are along y or z) ...
+    t = np.stack([s.c2w[:, 3] for s in test])
+    step = np.diff(t[:, 1:], axis=0)
+    step = step[np.linalg.norm(step, axis=1) > 10]
+    angle = np.degrees(np.arctan2(np.abs(step[:, 0]), np.abs(step[:, 1])))
+    assert np.all((angle > 20) & (angle < 70))
+    # ... at altitudes between the survey layers, under test-kind lighting
+    layers = np.array(preset.altitudes_m)
+    assert all(np.abs(layers - a).min() >= 8 for a in preset.test_altitudes_m)
+    assert {s.lighting for s in test}.isdisjoint({s.lighting for s in survey})
