@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from .cli_common import run_tool
 
 COMMANDS: dict[str, str] = {
+    "render": "latitude_edge.commands.render",
 }
 
 

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from latitude_edge.cli_common import run_tool
 
 COMMANDS: dict[str, str] = {
+    "pack": "latitude_export.commands.pack",
 }
 
 
