@@ -36,3 +36,14 @@ def run_tool(prog: str, description: str, commands: dict[str, str], argv: Sequen
         return 2
     except KeyboardInterrupt:
         return 130
+
+
+def size_argument(text: str) -> tuple[int, int]:
+    """argparse ``type=`` for ``WIDTHxHEIGHT`` (positive integers, pixels) -> ``(width, height)``."""
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT (e.g. 480x240), got {text!r}") from None
+    if w < 1 or h < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive size, got {text!r}")
+    return w, h
