@@ -1,0 +1,173 @@
+"""Configuration of one photometric pose refinement, and the named presets.
+
+A :class:`RefineConfig` fixes the budget (steps, rays per step, samples per ray), the
+optimiser (Adam, learning rate and its decay), the pose parametrisation, the band schedule
+(TDLF and its variants), pixel sampling, the query image's appearance and the stopping rule.
+Lengths are metres; ``None`` for a map-dependent length means "derived from the map's
+``pose_scale_factor``" as each field says.
+
+Presets (:data:`PRESETS`): ``paper`` (LATITUDE as published: 500 steps x 2048 rays x 256+512
+samples, TDLF alpha0 = 40 % of L updated every 50 steps) and ``edge`` (a small budget for the
+two-core companion computer; see the field values and the report for timings).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from ..nerf.band_schedules import BandSchedule
+
+PARAMETRISATIONS = ("tangent", "matrix")
+SAMPLINGS = ("random", "interest_regions")
+KEYPOINTS = ("sift", "gradient")
+APPEARANCES = ("optimise", "mean", "best", "index")
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Everything that steers :func:`latitude_edge.refine.refine_pose`.
+
+    Budget: ``steps`` Adam steps of ``rays_per_step`` pixels each; ``coarse_samples`` /
+    ``fine_samples`` per ray (``None``: the map's :class:`~latitude_edge.nerf.config.SamplingConfig`).
+
+    Optimiser: learning rate at step k is ``lr * lr_decay_base ** (k / lr_decay_steps)``
+    (upstream: 0.01 * 0.8^(k/100)), for the pose and (if optimised) the appearance vector
+    (``appearance_lr`` before decay). ``translation_unit_m``: metres per unit of the translation
+    variables (``None``: the map's ``pose_scale_factor``, i.e. normalised units as upstream, so
+    that an Adam step of ~lr moves the camera ~lr normalised units whatever the map's scale).
+
+    ``parametrisation``: ``"tangent"`` (LATITUDE: a twist xi = (v, w), T = exp(xi) T0 in
+    world-frame axes about the initial camera centre) or ``"matrix"`` (iNeRF baseline / upstream
+    ``--inerf``: the 12 raw entries of the 3x4 c2w, rotation unconstrained while optimising).
+
+    ``schedule``: a :class:`~latitude_edge.nerf.band_schedules.BandSchedule` kind (``"tdlf"``,
+    ``"upstream"``, ``"barf"``, ``"full"``) over ``steps``, with ``alpha0`` (``None``: the
+    schedule's default, 0.4 L for tdlf) and ``band_update_every`` steps between updates; it
+    drives both the xyz and the direction encodings of every cell.
+
+    ``sampling``: ``"random"`` pixels or ``"interest_regions"`` (``keypoints`` SIFT or gradient
+    maxima, at most ``max_keypoints``, dilated with a ``dilation_kernel`` square kernel
+    ``dilation_iterations`` times; no keypoints -> random, noted in the result).
+
+    ``appearance``: ``"optimise"`` (a free vector initialised at the mean of the selected cells'
+    embeddings, optimised jointly), ``"mean"`` (that mean, frozen), ``"best"`` (the training
+    embedding, among ``appearance_candidates`` evenly spaced ones, with the lowest residual at
+    the initial pose) or ``"index"`` (``appearance_index``).
+
+    Cells: those whose centroid lies within ``cell_radius_m`` (horizontally) of the current
+    estimate, always including the nearest (``None``: half the map's ``pose_scale_factor``),
+    re-selected every step (:meth:`MapRenderer.cells_near`).
+
+    Stopping: always at ``steps``; with ``convergence`` also once the pose moved less than
+    ``converge_translation_m`` and ``converge_rotation_deg`` over the last ``converge_window``
+    steps at full bandwidth, and not before ``min_steps``.
+
+    Reporting: residuals before / after on ``eval_rays`` fixed random pixels (``None``:
+    ``rays_per_step``) at full bandwidth; the pose is recorded every ``pose_every`` steps.
+    ``seed`` seeds the pixel sampling.
+    """
+
+    steps: int = 500
+    rays_per_step: int = 2048
+    coarse_samples: int | None = None
+    fine_samples: int | None = None
+    lr: float = 0.01
+    lr_decay_base: float = 0.8
+    lr_decay_steps: float = 100.0
+    translation_unit_m: float | None = None
+    parametrisation: str = "tangent"
+    schedule: str = "tdlf"
+    alpha0: float | None = None
+    band_update_every: int = 50
+    sampling: str = "random"
+    keypoints: str = "sift"
+    max_keypoints: int = 1024
+    dilation_kernel: int = 3
+    dilation_iterations: int = 1
+    appearance: str = "optimise"
+    appearance_index: int | None = None
+    appearance_lr: float = 0.01
+    appearance_candidates: int = 16
+    cell_radius_m: float | None = None
+    convergence: bool = False
+    converge_window: int = 25
+    converge_translation_m: float = 0.01
+    converge_rotation_deg: float = 0.05
+    min_steps: int = 0
+    eval_rays: int | None = None
+    pose_every: int = 10
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "rays_per_step", "band_update_every", "max_keypoints", "dilation_kernel",
+                     "appearance_candidates", "converge_window", "pose_every"):
+            _check_int(name, getattr(self, name), 1)
+        for name in ("dilation_iterations", "min_steps", "seed"):
+            _check_int(name, getattr(self, name), 0)
+        for name in ("coarse_samples", "fine_samples", "eval_rays", "appearance_index"):
+            if getattr(self, name) is not None:
+                _check_int(name, getattr(self, name), 2 if name == "coarse_samples" else (1 if name == "eval_rays" else 0))
+        for name in ("lr", "lr_decay_base", "lr_decay_steps", "appearance_lr", "converge_translation_m", "converge_rotation_deg"):
+            _check_positive(name, getattr(self, name))
+        for name in ("translation_unit_m", "cell_radius_m"):
+            if getattr(self, name) is not None:
+                _check_positive(name, getattr(self, name))
+        for name, allowed in (("parametrisation", PARAMETRISATIONS), ("schedule", BandSchedule.KINDS),
+                              ("sampling", SAMPLINGS), ("keypoints", KEYPOINTS), ("appearance", APPEARANCES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"refine.{name}: expected one of {list(allowed)}, got {getattr(self, name)!r}")
+        if self.appearance == "index" and self.appearance_index is None:
+            raise ValueError("refine.appearance_index: required when refine.appearance is 'index'")
+        self.band_schedule()  # validates alpha0 / update_every against the schedule
+
+    def band_schedule(self) -> BandSchedule:
+        """The band schedule over this run's ``steps``."""
+        return BandSchedule(self.schedule, self.steps, self.alpha0, self.band_update_every)
+
+    def replace(self, **changes: Any) -> "RefineConfig":
+        """A copy with ``changes`` applied (validated)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], where: str = "refine") -> "RefineConfig":
+        """Inverse of :meth:`to_dict`; missing keys take the defaults, unknown keys are errors."""
+        if not isinstance(d, dict):
+            raise ValueError(f"{where}: expected an object, got {type(d).__name__}")
+        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"{where}: unknown key(s) {sorted(unknown)}")
+        try:
+            return cls(**d)
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
+
+
+def _check_int(name: str, v: Any, minimum: int) -> None:
+    if not isinstance(v, int) or isinstance(v, bool) or v < minimum:
+        raise ValueError(f"refine.{name}: expected an integer >= {minimum}, got {v!r}")
+
+
+def _check_positive(name: str, v: Any) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or v != v or v == float("inf"):
+        raise ValueError(f"refine.{name}: expected a positive finite number, got {v!r}")
+
+
+#: Named budgets. ``edge`` is sized for two CPU cores and the edge field profile (4x128).
+PRESETS: dict[str, RefineConfig] = {
+    "paper": RefineConfig(steps=500, rays_per_step=2048, coarse_samples=256, fine_samples=512),
+    "edge": RefineConfig(steps=150, rays_per_step=256, coarse_samples=32, fine_samples=32, band_update_every=15,
+                         lr_decay_steps=30.0, convergence=True, min_steps=60, converge_window=20),
+}
+
+
+def preset(name: str, **overrides: Any) -> RefineConfig:
+    """The preset ``name`` (``paper`` or ``edge``) with ``overrides`` applied."""
+    if name not in PRESETS:
+        raise ValueError(f"refine preset: expected one of {sorted(PRESETS)}, got {name!r}")
+    return PRESETS[name].replace(**overrides)

@@ -1,0 +1,178 @@
+"""Photometric pose refinement against a Mega-NeRF map (LATITUDE, paper §IV-C).
+
+Given an observed, undistorted image, its camera and an initial metric c2w, Adam minimises the
+photometric loss of eq. 5 (MSE over sampled pixels, colours in [0, 1]) through
+:meth:`MapRenderer.render_pixels`, with the field frozen and rendered deterministically
+(``training=False``: no jitter, no sigma noise; pixel centres at +0.5), only through the cells
+near the current estimate, and with the positional encodings of every cell masked by a band
+schedule (the TDLF of eq. 9-10 by default). The baselines are configurations of the same loop
+(:mod:`latitude_edge.refine.baselines`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from ..camera import PinholeCamera
+from ..nerf.renderer import MapRenderer
+from .appearance import Appearance, choose_appearance
+from .config import RefineConfig
+from .parametrisation import make_parametrisation
+from .pixel_sampling import PixelSampler
+from .result import STOP_CONVERGED, STOP_MAX_STEPS, RefineHistory, RefineResult
+from .stopping import ConvergenceMonitor
+
+#: ``progress(step, loss)`` is called after every step when given.
+ProgressCallback = Callable[[int, float], None]
+
+
+def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, renderer: MapRenderer,
+                config: RefineConfig = RefineConfig(), progress: ProgressCallback | None = None) -> RefineResult:
+    """Refine ``c2w_init`` so that renders through ``renderer`` match ``image``.
+
+    ``image``: (H, W, 3) float32 RGB in [0, 1], undistorted, H x W = ``camera`` size.
+    ``camera``: this image's own pinhole intrinsics (fx != fy allowed). ``c2w_init``: metric
+    c2w (3, 4) in the map's DRB frame (camera x right, y up, z back). ``config`` fixes budget,
+    method and stopping. Returns a :class:`RefineResult` with the refined metric c2w.
+    Deterministic for a given ``config.seed``.
+    """
+    t_start = time.perf_counter()
+    _check_inputs(image, camera, c2w_init)
+    renderer = _with_samples(renderer, config)
+    scale = renderer.normalisation.pose_scale_factor
+    radius = config.cell_radius_m if config.cell_radius_m is not None else 0.5 * scale
+    generator = torch.Generator().manual_seed(config.seed)
+    sampler = PixelSampler(image, config.sampling, generator, detector=config.keypoints,
+                           max_keypoints=config.max_keypoints, kernel=config.dilation_kernel,
+                           iterations=config.dilation_iterations)
+    notes = [sampler.note] if sampler.note else []
+    eval_uv, eval_rgb = sampler.uniform(config.eval_rays or config.rays_per_step)
+    pose = make_parametrisation(config.parametrisation, np.asarray(c2w_init, np.float64),
+                                config.translation_unit_m or scale)
+    schedule = config.band_schedule()
+    model = renderer.model
+    history = RefineHistory(pose_steps=[-1], poses=[pose.c2w_final()])
+    monitor = ConvergenceMonitor(config.converge_window, config.converge_translation_m, config.converge_rotation_deg)
+
+    with _frozen(model):
+        cells = renderer.cells_near(pose.c2w_final()[:, 3], radius)
+
+        def residual(c2w: np.ndarray, appearance: Appearance) -> float:
+            with torch.no_grad():
+                rgb, _ = renderer.render_pixels(camera, torch.as_tensor(c2w), eval_uv,
+                                                appearance.tensor(), cells=cells)
+            return float(torch.mean((rgb - eval_rgb) ** 2))
+
+        c2w0 = pose.c2w_final()
+        appearance = choose_appearance([model.cells[c] for c in cells], config.appearance,
+                                       lambda a: residual(c2w0, a), index=config.appearance_index,
+                                       candidates=config.appearance_candidates)
+        if appearance.note:
+            notes.append(appearance.note)
+        initial_residual = residual(c2w0, appearance)
+        groups = [{"params": pose.parameters(), "lr": config.lr}]
+        if appearance.trainable():
+            groups.append({"params": appearance.trainable(), "lr": config.appearance_lr})
+        optimiser = torch.optim.Adam(groups, lr=config.lr)
+        base_lrs = [g["lr"] for g in groups]
+
+        stop_reason, steps_done = STOP_MAX_STEPS, 0
+        for step in range(config.steps):
+            decay = config.lr_decay_base ** (step / config.lr_decay_steps)
+            for group, base in zip(optimiser.param_groups, base_lrs):
+                group["lr"] = base * decay
+            if step > 0:
+                cells = renderer.cells_near(pose.c2w_final()[:, 3], radius)
+            xyz_bands, dir_bands = _band_counts(model, cells)
+            xyz_w = schedule.weights(xyz_bands, step)
+            dir_w = schedule.weights(dir_bands, step)
+            uv, observed = sampler.sample(config.rays_per_step)
+            rgb, _ = renderer.render_pixels(camera, pose.c2w(), uv, appearance.tensor(),
+                                            xyz_band_weights=xyz_w, dir_band_weights=dir_w, cells=cells)
+            loss = torch.mean((rgb - observed) ** 2)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            steps_done = step + 1
+
+            c2w_now = pose.c2w_final()
+            history.losses.append(loss.item())
+            history.xyz_bands_on.append(float(xyz_w.sum()))
+            history.dir_bands_on.append(float(dir_w.sum()))
+            history.learning_rates.append(config.lr * decay)
+            history.cells.append(list(cells))
+            if steps_done % config.pose_every == 0:
+                history.pose_steps.append(step)
+                history.poses.append(c2w_now)
+            if progress is not None:
+                progress(step, history.losses[-1])
+            full_band = bool(xyz_w.min() >= 1 and dir_w.min() >= 1)
+            if config.convergence and full_band and monitor.update(c2w_now) and steps_done >= config.min_steps:
+                stop_reason = STOP_CONVERGED
+                break
+
+        c2w_final = pose.c2w_final()
+        if history.pose_steps[-1] != steps_done - 1:
+            history.pose_steps.append(steps_done - 1)
+            history.poses.append(c2w_final)
+        final_residual = residual(c2w_final, appearance)
+
+    return RefineResult(c2w=c2w_final, stop_reason=stop_reason, steps=steps_done, initial_residual=initial_residual,
+                        final_residual=final_residual, wall_time_s=time.perf_counter() - t_start,
+                        method=f"{config.parametrisation}+{config.schedule}", appearance=appearance.to_dict(),
+                        notes=notes, history=history)
+
+
+def _check_inputs(image: np.ndarray, camera: PinholeCamera, c2w: np.ndarray) -> None:
+    image = np.asarray(image)
+    if image.shape != (camera.height, camera.width, 3):
+        raise ValueError(f"refine: expected an image of shape ({camera.height}, {camera.width}, 3) to match the "
+                         f"camera, got {image.shape}")
+    if image.dtype != np.float32 or not np.all(np.isfinite(image)) or image.min() < 0 or image.max() > 1:
+        raise ValueError(f"refine: expected a float32 image with values in [0, 1], got {image.dtype} "
+                         f"in [{image.min()}, {image.max()}]")
+    c2w = np.asarray(c2w, dtype=np.float64)
+    if c2w.shape != (3, 4) or not np.all(np.isfinite(c2w)):
+        raise ValueError(f"refine: expected a finite (3, 4) metric c2w, got shape {c2w.shape}")
+    r = c2w[:, :3]
+    if not np.allclose(r.T @ r, np.eye(3), atol=1e-4) or np.linalg.det(r) <= 0:
+        raise ValueError("refine: the rotation block of c2w_init is not a proper rotation (R^T R != I or det <= 0)")
+
+
+def _with_samples(renderer: MapRenderer, config: RefineConfig) -> MapRenderer:
+    """``renderer`` with the config's samples per ray (the map's where ``None``)."""
+    s = renderer.sampling
+    coarse = config.coarse_samples or s.coarse_samples
+    fine = s.fine_samples if config.fine_samples is None else config.fine_samples
+    if (coarse, fine) == (s.coarse_samples, s.fine_samples):
+        return renderer
+    return MapRenderer(renderer.model, renderer.normalisation, replace(s, coarse_samples=coarse, fine_samples=fine))
+
+
+def _band_counts(model: torch.nn.Module, cells: list[int]) -> tuple[int, int]:
+    """(xyz_bands, dir_bands) shared by ``cells``; an error if they differ."""
+    counts = {(model.cells[c].config.xyz_bands, model.cells[c].config.dir_bands) for c in cells}
+    if len(counts) != 1:
+        raise ValueError(f"refine: cells {cells} have different positional-encoding bands {sorted(counts)}")
+    return counts.pop()
+
+
+@contextlib.contextmanager
+def _frozen(model: torch.nn.Module) -> Iterator[None]:
+    """Field weights frozen (requires_grad False) and in eval mode; both restored on exit."""
+    flags = [p.requires_grad for p in model.parameters()]
+    was_training = model.training
+    model.requires_grad_(False)
+    model.eval()
+    try:
+        yield
+    finally:
+        for p, flag in zip(model.parameters(), flags):
+            p.requires_grad_(flag)
+        model.train(was_training)
