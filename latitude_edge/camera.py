@@ -9,11 +9,12 @@ Conventions:
   ``normalise(((i + 0.5 - cx) / fx, -(j + 0.5 - cy) / fy, -1))``, rotated by ``R`` of c2w and
   normalised again; its origin is ``t`` of c2w.
 - Distortion applies to *observed* images; rays and projections are for the undistorted
-  (ideal pinhole) image, which :meth:`PinholeCamera.undistort_image` produces.
+  (ideal pinhole) image, which ``cv2.remap`` with :meth:`PinholeCamera.undistort_maps` produces.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -34,23 +35,29 @@ class PinholeCamera:
     distortion: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        if int(self.width) <= 0 or int(self.height) <= 0:
-            raise ValueError(f"camera size: expected positive width and height, got {self.width}x{self.height}")
-        vals = np.array([self.fx, self.fy, self.cx, self.cy], dtype=np.float64)
-        if not np.all(np.isfinite(vals)) or self.fx <= 0 or self.fy <= 0:
-            raise ValueError(f"intrinsics: expected finite [fx, fy, cx, cy] with fx, fy > 0, got {vals.tolist()}")
-        dist = tuple(float(x) for x in self.distortion)
+        for name in ("width", "height"):
+            v = _number(self, name, "a positive integer number of pixels", lambda x: x > 0 and x.is_integer())
+            object.__setattr__(self, name, int(v))
+        for name in ("fx", "fy"):
+            object.__setattr__(self, name, _number(self, name, "a finite positive number of pixels", lambda x: x > 0))
+        for name in ("cx", "cy"):
+            object.__setattr__(self, name, _number(self, name, "a finite number of pixels", lambda x: True))
+        try:
+            dist = tuple(float(x) for x in self.distortion)
+        except (TypeError, ValueError):
+            dist = ()
         if len(dist) != 4 or not np.all(np.isfinite(dist)):
-            raise ValueError(f"distortion: expected 4 finite numbers [k1, k2, p1, p2], got {self.distortion!r}")
+            raise ValueError(f"camera distortion: expected 4 finite numbers [k1, k2, p1, p2], got {self.distortion!r}")
         object.__setattr__(self, "distortion", dist)
-        object.__setattr__(self, "width", int(self.width))
-        object.__setattr__(self, "height", int(self.height))
 
     @classmethod
     def from_intrinsics(cls, width: int, height: int, intrinsics, distortion=(0.0, 0.0, 0.0, 0.0)) -> "PinholeCamera":
         """Build from upstream metadata ``intrinsics = [fx, fy, cx, cy]`` and ``distortion``."""
-        fx, fy, cx, cy = (float(x) for x in np.asarray(intrinsics, dtype=np.float64).reshape(4))
-        return cls(width, height, fx, fy, cx, cy, tuple(np.asarray(distortion, dtype=np.float64).reshape(4)))
+        values = np.asarray(intrinsics, dtype=np.float64).reshape(-1)
+        if values.shape != (4,):
+            raise ValueError(f"camera intrinsics: expected 4 numbers [fx, fy, cx, cy], got {values.tolist()}")
+        fx, fy, cx, cy = (float(x) for x in values)
+        return cls(width, height, fx, fy, cx, cy, tuple(np.asarray(distortion, dtype=np.float64).reshape(-1)))
 
     @property
     def intrinsics(self) -> np.ndarray:
@@ -59,7 +66,12 @@ class PinholeCamera:
 
     @property
     def k_matrix(self) -> np.ndarray:
-        """3x3 OpenCV camera matrix (image y down, optical z forward)."""
+        """3x3 camera matrix (image y down, optical z forward) in *our* pixel convention.
+
+        OpenCV's pixel centres are at integers: functions that only map points through K (e.g.
+        ``cv2.undistortPoints`` with ``P = K``) agree with ours, but anything sampling a pixel grid
+        needs ``cx - 0.5, cy - 0.5`` (see :meth:`undistort_maps`).
+        """
         return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
 
     def scaled(self, factor: float) -> "PinholeCamera":
@@ -131,3 +143,16 @@ class PinholeCamera:
     def has_distortion(self) -> bool:
         """Whether any distortion coefficient is non-zero."""
         return any(abs(x) > 0 for x in self.distortion)
+
+
+def _number(cam: PinholeCamera, name: str, expected: str, ok: Callable[[float], bool]) -> float:
+    """``cam.<name>`` as a finite float satisfying ``ok``, else a ValueError naming the field."""
+    v = getattr(cam, name)
+    try:
+        x = float(v)
+        good = not isinstance(v, (bool, str, bytes)) and np.isfinite(x) and ok(x)
+    except (TypeError, ValueError):
+        good = False
+    if not good:
+        raise ValueError(f"camera {name}: expected {expected}, got {v!r}")
+    return x

@@ -106,8 +106,11 @@ class GeoReference:
         r = np.asarray(self.r_ned_drb, dtype=np.float64)
         if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
             raise ValueError(f"r_ned_drb: expected a proper 3x3 rotation, got {self.r_ned_drb!r}")
-        if not (-90 <= self.latitude_deg <= 90 and -180 <= self.longitude_deg <= 180):
-            raise ValueError(f"geo-reference: latitude/longitude out of range ({self.latitude_deg}, {self.longitude_deg})")
+        for name, bound in (("latitude_deg", 90.0), ("longitude_deg", 180.0)):
+            if not -bound <= getattr(self, name) <= bound:
+                raise ValueError(f"{name}: expected degrees in [-{bound:g}, {bound:g}], got {getattr(self, name)!r}")
+        if not np.isfinite(self.altitude_m):
+            raise ValueError(f"altitude_m: expected a finite number of metres, got {self.altitude_m!r}")
         object.__setattr__(self, "r_ned_drb", r)
 
     def to_dict(self) -> dict:
@@ -121,11 +124,22 @@ class GeoReference:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "geo_reference") -> "GeoReference":
-        """Parse :meth:`to_dict` output; errors name ``where`` and the missing key."""
+        """Parse :meth:`to_dict` output; errors name ``where`` and the missing or bad key."""
+        if not isinstance(d, dict):
+            raise ValueError(f"{where}: expected an object, got {type(d).__name__}")
+        missing = [k for k in ("latitude_deg", "longitude_deg", "altitude_m", "r_ned_drb") if k not in d]
+        if missing:
+            raise ValueError(f"{where}: missing key {missing[0]!r}")
+        values = {}
+        for key in ("latitude_deg", "longitude_deg", "altitude_m"):
+            try:
+                values[key] = float(d[key])
+            except (TypeError, ValueError):
+                raise ValueError(f"{where}: {key}: expected a number, got {d[key]!r}") from None
         try:
-            return cls(float(d["latitude_deg"]), float(d["longitude_deg"]), float(d["altitude_m"]), np.asarray(d["r_ned_drb"], dtype=np.float64))
-        except KeyError as e:
-            raise ValueError(f"{where}: missing key {e.args[0]!r}") from None
+            return cls(**values, r_ned_drb=np.asarray(d["r_ned_drb"], dtype=np.float64))
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{where}: {e}") from None
 
     def points_drb_to_ned(self, p: np.ndarray) -> np.ndarray:
         """Metric DRB points (..., 3) -> local NED metres (..., 3) at the origin."""

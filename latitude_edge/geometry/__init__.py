@@ -6,7 +6,8 @@ differentiable. Rotation matrices act on column vectors (``p_world = R @ p_body`
 - :mod:`.so3`: SO(3) exp/log (axis-angle vectors, radians).
 - :mod:`.se3`: SE(3) exp/log with twists ordered ``(v, w)`` (translation part first, as pypose),
   4x4 and 3x4 helpers, and the left update ``T = exp(xi) @ T0``.
-- :mod:`.rotations`: unit quaternions ``(w, x, y, z)`` and 3-2-1 (yaw, pitch, roll) Euler angles.
+- :mod:`.rotations`: unit quaternions ``(w, x, y, z)`` and 3-2-1 Euler angles ``(roll, pitch, yaw)``
+  with ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
 """
 
 from .so3 import hat, vee, so3_exp, so3_log, so3_left_jacobian, so3_left_jacobian_inv

@@ -71,9 +71,15 @@ def euler321_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
 
 
 def matrix_to_euler321(r: torch.Tensor) -> torch.Tensor:
-    """Rotation (..., 3, 3) -> ``(roll, pitch, yaw)`` radians; at gimbal lock roll is set to 0."""
-    pitch = torch.asin((-r[..., 2, 0]).clamp(-1.0, 1.0))
-    locked = r[..., 2, 0].abs() > 1 - 1e-9
+    """Rotation (..., 3, 3) -> ``(roll, pitch, yaw)`` radians; at gimbal lock roll is set to 0.
+
+    Pitch is ``atan2(-r20, |cos pitch|)`` (accurate up to +-pi/2, unlike ``asin``). The
+    rotation counts as locked when ``|cos pitch| < sqrt(eps)`` of the dtype: there roll and yaw
+    are no longer separable to better than the precision that setting roll = 0 loses.
+    """
+    cos_pitch = torch.hypot(r[..., 0, 0], r[..., 1, 0])
+    pitch = torch.atan2(-r[..., 2, 0], cos_pitch)
+    locked = cos_pitch < torch.finfo(r.dtype).eps ** 0.5
     roll = torch.where(locked, torch.zeros_like(pitch), torch.atan2(r[..., 2, 1], r[..., 2, 2]))
     yaw_free = torch.atan2(r[..., 1, 0], r[..., 0, 0])
     # Gimbal lock: only yaw - sign(pitch) * roll is observable; with roll = 0 read yaw off row 0/1.

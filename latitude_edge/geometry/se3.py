@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from .so3 import so3_exp, so3_left_jacobian, so3_left_jacobian_inv, so3_log
+from .so3 import so3_exp, so3_left_jacobian, so3_left_jacobian_inv, so3_log, vee
 
 
 def to_homogeneous(t: torch.Tensor) -> torch.Tensor:
@@ -57,7 +57,15 @@ def invert_pose(t: torch.Tensor) -> torch.Tensor:
 
 
 def geodesic_angle(r_a: torch.Tensor, r_b: torch.Tensor) -> torch.Tensor:
-    """Geodesic rotation distance between (..., 3, 3) rotations, radians in [0, pi]."""
+    """Geodesic rotation distance between (..., 3, 3) rotations, radians in [0, pi].
+
+    ``atan2(sin, cos)`` of the relative rotation, accurate at small angles in float32 too (an
+    ``acos`` of the trace cannot resolve angles below about 3e-4 rad there); the gradient is
+    zero, not NaN, for equal rotations.
+    """
     rel = r_a.transpose(-1, -2) @ r_b
-    trace = rel[..., 0, 0] + rel[..., 1, 1] + rel[..., 2, 2]
-    return torch.acos(((trace - 1) / 2).clamp(-1.0, 1.0))
+    cos = (rel[..., 0, 0] + rel[..., 1, 1] + rel[..., 2, 2] - 1) / 2
+    s2 = (vee(rel - rel.transpose(-1, -2)) ** 2).sum(-1) / 4
+    nonzero = s2 > 0
+    sin = torch.where(nonzero, torch.sqrt(torch.where(nonzero, s2, torch.ones_like(s2))), torch.zeros_like(s2))
+    return torch.atan2(sin, cos)
