@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import safetensors.torch
+import torch
 
 from ..nerf.config import FieldConfig
 from ..nerf.field import MegaNeRFField
@@ -96,7 +97,8 @@ def load_cell(path: Path, config: FieldConfig, sha256: str | None = None) -> Meg
         tensors = safetensors.torch.load(data)
     except Exception as e:  # safetensors raises its own SafetensorError and others on bad headers
         raise MapFileError(f"{path}: not a valid safetensors file ({e})") from None
-    field = MegaNeRFField(config)
+    with torch.device("meta"):  # shapes only: the file's tensors become the parameters (no init, no copy)
+        field = MegaNeRFField(config)
     expected = field.state_dict()
     missing = sorted(set(expected) - set(tensors))
     unexpected = sorted(set(tensors) - set(expected))
@@ -108,5 +110,7 @@ def load_cell(path: Path, config: FieldConfig, sha256: str | None = None) -> Meg
             raise MapFileError(
                 f"{path}: {key}: expected {ref.dtype} {tuple(ref.shape)} for the cell architecture, got {got.dtype} {tuple(got.shape)}"
             )
-    field.load_state_dict(tensors, strict=True)
+    field.load_state_dict(tensors, strict=True, assign=True)
+    if any(t.is_meta for t in (*field.parameters(), *field.buffers())):
+        raise RuntimeError("MegaNeRFField holds tensors outside its state dict; load_cell cannot build it on the meta device")
     return field
