@@ -54,7 +54,7 @@ def test_pack_then_render_reproduces_the_checkpoint_exactly(pack):
 
 
 def test_subset_renderer_holds_the_asked_cells(pack):
-    _, model = load_map_checkpoint(pack.parent / "ckpt")
+    description, model = load_map_checkpoint(pack.parent / "ckpt")
     renderer, cells = TileStore(pack, 10 * _tile_bytes(pack)).renderer(["n1_e1", "n-1_e-1"])
     assert cells == [1, 2]
     np.testing.assert_array_equal(renderer.model.layout.centroids, model.layout.centroids[[1, 2]])
@@ -62,8 +62,13 @@ def test_subset_renderer_holds_the_asked_cells(pack):
         loaded, ref = renderer.model.cells[local].state_dict(), model.cells[cell].state_dict()
         assert all(torch.equal(loaded[k], ref[k]) for k in ref)
     assert not any(p.requires_grad for p in renderer.model.parameters())
-    rgb, _ = renderer.render_image(CAMERA, C2W_DOWN, 0)
-    assert rgb.shape == (CAMERA.height, CAMERA.width, 3)
+    # Same as the whole map with routing restricted to those cells (the nerf API's ``cells``).
+    reference = MapRenderer(model, description.normalisation, description.sampling)
+    uv = CAMERA.pixel_grid()
+    rgb, depth = renderer.render_pixels(CAMERA, torch.as_tensor(C2W_DOWN), uv, 0)
+    rgb_ref, depth_ref = reference.render_pixels(CAMERA, torch.as_tensor(C2W_DOWN), uv, 0, cells=cells)
+    assert torch.equal(rgb, rgb_ref) and torch.equal(depth, depth_ref)
+    assert not torch.equal(rgb, reference.render_pixels(CAMERA, torch.as_tensor(C2W_DOWN), uv, 0)[0])
 
 
 def test_only_asked_tiles_are_loaded(pack):
