@@ -61,7 +61,7 @@ def test_render_writes_colour_and_depth_pngs(pack, tmp_path, capsys):
     (("--c2w", "2,0,0,0,0,1,0,0,0,0,1,0"), "--c2w: the 3x3 part is not a rotation"),
     (("--intrinsics", "6,6,4"), "--intrinsics: expected 4 comma-separated finite numbers"),
     (("--intrinsics", "-6,6,4,3"), "--intrinsics: "),  # the camera names the bad value
-    (("--size", "8by6"), "--size: expected WIDTHxHEIGHT"),
+    (("--size", "8by6"), "argument --size: expected WIDTHxHEIGHT"),
     (("--appearance", "3"), "--appearance: expected an index in 0..2"),
     (("--out", "view.jpg"), "--out: expected a .png file name"),
 ])
@@ -69,7 +69,11 @@ def test_render_rejects_bad_arguments(pack, tmp_path, capsys, change, message):
     args = {"--map": str(pack), "--c2w": C2W_ARG, "--intrinsics": INTRINSICS_ARG, "--size": SIZE_ARG,
             "--out": str(tmp_path / "view.png")}
     args[change[0]] = change[1]
-    assert edge_main(["render", *[f"{k}={v}" for k, v in args.items()]]) == 2
+    try:
+        code = edge_main(["render", *[f"{k}={v}" for k, v in args.items()]])
+    except SystemExit as e:  # argparse's own type errors
+        code = e.code
+    assert code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "view.png").exists()
 

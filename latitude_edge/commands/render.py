@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import re
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from ..camera import PinholeCamera
-from ..cli_common import UserError
+from ..cli_common import UserError, size_argument
 from ..maps.tile_pack import load_map
 
 #: Depth PNG scale: 16-bit unsigned, one unit = 1 cm along the ray (0 .. 655.35 m, clipped).
@@ -26,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--c2w", required=True, metavar="R00,R01,R02,T0,R10,R11,R12,T1,R20,R21,R22,T2",
                         help="camera-to-map pose, row-major 3x4 [R | t]; t in metres (map DRB), camera axes right, up, back")
     parser.add_argument("--intrinsics", required=True, metavar="FX,FY,CX,CY", help="pinhole intrinsics in pixels at --size")
-    parser.add_argument("--size", required=True, metavar="WxH", help="image width x height in pixels, e.g. 64x48")
+    parser.add_argument("--size", required=True, type=size_argument, metavar="WxH", help="image width x height in pixels, e.g. 64x48")
     parser.add_argument("--out", required=True, type=Path, metavar="FILE.png", help="colour image to write")
     parser.add_argument("--depth", type=Path, metavar="FILE.png", help="16-bit depth image to write (centimetres along the ray)")
     parser.add_argument("--appearance", type=int, default=0, metavar="INDEX", help="appearance-embedding index (default 0)")
@@ -35,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Validate the options, load the map, render and write the PNG(s)."""
     c2w = parse_c2w(args.c2w)
-    width, height = parse_size(args.size)
+    width, height = args.size
     fx, fy, cx, cy = parse_numbers(args.intrinsics, 4, "--intrinsics")
     try:
         camera = PinholeCamera(width, height, fx, fy, cx, cy)
@@ -77,14 +76,6 @@ def parse_c2w(text: str) -> np.ndarray:
     if not np.allclose(r @ r.T, np.eye(3), atol=1e-4) or np.linalg.det(r) <= 0:
         raise UserError(f"--c2w: the 3x3 part is not a rotation (R R^T = I, det R = +1, tolerance 1e-4): {r.tolist()}")
     return c2w
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``WxH`` -> ``(width, height)`` positive integers."""
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
-    if m is None or int(m.group(1)) == 0 or int(m.group(2)) == 0:
-        raise UserError(f"--size: expected WIDTHxHEIGHT in pixels (positive integers), got {text!r}")
-    return int(m.group(1)), int(m.group(2))
 
 
 def _write_png(path: Path, image: np.ndarray) -> None:
