@@ -51,10 +51,13 @@ class MegaNeRFField(nn.Module):
             raise ValueError(f"field: expected xyz of shape (N, {self.config.xyz_dim}), got {tuple(xyz.shape)}")
         pe = positional_encoding(xyz, self.config.xyz_bands, xyz_band_weights)
         h = pe
-        for i, layer in enumerate(self.xyz_encodings):
-            if i in self.config.skip_layers:
-                h = torch.cat([pe, h], 1)
-            h = layer(h)
+        for i, (linear, relu) in enumerate(self.xyz_encodings):
+            if i in self.config.skip_layers:  # Linear(cat([pe, h])) as two GEMMs, without the copy
+                w = linear.weight
+                h = torch.addmm(torch.addmm(linear.bias, pe, w[:, :self.xyz_pe_dim].T), h, w[:, self.xyz_pe_dim:].T)
+            else:
+                h = linear(h)
+            h = relu(h)
         return h
 
     def _activate_sigma(self, raw: torch.Tensor, sigma_noise: bool) -> torch.Tensor:
@@ -64,7 +67,7 @@ class MegaNeRFField(nn.Module):
         return F.softplus(raw - 1) if self.config.shifted_softplus else F.relu(raw)
 
     def appearance_vectors(self, appearance: torch.Tensor, n: int) -> torch.Tensor:
-        """Appearance embeddings (N, appearance_dim) for ``appearance``.
+        """Appearance embeddings (N or 1, appearance_dim) for ``appearance`` (1: shared by all).
 
         Accepts (N,) integer indices into ``embedding_a``, (N, appearance_dim) float vectors, or
         a single index (0-d) / vector (appearance_dim,) or (1, appearance_dim) shared by all N.
@@ -80,7 +83,7 @@ class MegaNeRFField(nn.Module):
             vectors = appearance.reshape(1, dim) if appearance.ndim == 1 else appearance
             if vectors.ndim != 2 or vectors.shape[1] != dim or vectors.shape[0] not in (1, n):
                 raise ValueError(f"appearance: expected vectors of shape ({n}, {dim}) or ({dim},), got {tuple(appearance.shape)}")
-        return vectors.to(self.rgb.weight.dtype).expand(n, dim)
+        return vectors.to(self.rgb.weight.dtype)
 
     def forward(self, xyz: torch.Tensor, dirs: torch.Tensor, appearance: torch.Tensor,
                 xyz_band_weights: torch.Tensor | None = None, dir_band_weights: torch.Tensor | None = None,
@@ -98,11 +101,30 @@ class MegaNeRFField(nn.Module):
             raise ValueError(f"field: expected dirs of shape ({n}, 3), got {tuple(dirs.shape)}")
         h = self._trunk(xyz, xyz_band_weights)
         sigma = self._activate_sigma(self.sigma(h), sigma_noise)
-        parts = [self.xyz_encoding_final(h), positional_encoding(dirs, self.config.dir_bands, dir_band_weights)]
+        return self._colour(h, positional_encoding(dirs, self.config.dir_bands, dir_band_weights), appearance), sigma
+
+    def _colour(self, h: torch.Tensor, pe_dir: torch.Tensor, appearance: torch.Tensor) -> torch.Tensor:
+        """``rgb(relu(dir_a(cat[xyz_encoding_final(h), pe_dir, app])))``, computed without the cat.
+
+        ``xyz_encoding_final`` has no activation, so it folds into ``dir_a_encoding`` (one
+        layer_dim x colour_dim GEMM per point instead of two); a shared appearance is a bias.
+        """
+        linear, relu = self.dir_a_encoding
+        w_feat = linear.weight[:, :self.config.layer_dim]
+        w_dir = linear.weight[:, self.config.layer_dim:self.config.layer_dim + self.dir_pe_dim]
+        final = self.xyz_encoding_final
+        bias = torch.addmv(linear.bias, w_feat, final.bias)
+        app = None
         if self.config.appearance_dim > 0:
-            parts.append(self.appearance_vectors(appearance, n))
-        rgb = torch.sigmoid(self.rgb(self.dir_a_encoding(torch.cat(parts, 1))))
-        return rgb, sigma
+            w_app = linear.weight[:, self.config.layer_dim + self.dir_pe_dim:]
+            app = self.appearance_vectors(appearance, h.shape[0])
+            if app.shape[0] == 1:
+                bias = torch.addmv(bias, w_app, app[0])
+                app = None
+        pre = torch.addmm(torch.addmm(bias, h, (w_feat @ final.weight).T), pe_dir, w_dir.T)
+        if app is not None:
+            pre = torch.addmm(pre, app, w_app.T)
+        return torch.sigmoid(self.rgb(relu(pre)))
 
     def density(self, xyz: torch.Tensor, xyz_band_weights: torch.Tensor | None = None) -> torch.Tensor:
         """Density sigma (N,) at ``xyz`` (N, xyz_dim) normalised DRB (no colour branch, no noise)."""
