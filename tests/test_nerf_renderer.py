@@ -162,6 +162,19 @@ def test_training_mode_is_stochastic_and_seeded():
     assert torch.equal(run(0, False), run(1, False))
 
 
+def test_per_ray_appearance_vectors_equal_indices():
+    model = make_model()
+    single = MegaNeRF(CellLayout(np.zeros((1, 3)), (1, 1)), [model.cells[0]])
+    o = torch.tensor([[-0.5, 0.0, 0.0]]).expand(3, 3)
+    d = torch.nn.functional.normalize(torch.tensor([[1.0, 0.1, 0.0], [1.0, -0.2, 0.1], [1.0, 0.0, 0.3]]), dim=1)
+    idx = torch.tensor([1, 0, 1])
+    with torch.no_grad():
+        by_index = render_rays(single, o, d, idx, SAMPLING).rgb
+        by_vector = render_rays(single, o, d, single.cells[0].embedding_a.weight[idx], SAMPLING).rgb
+    assert torch.allclose(by_index, by_vector, atol=1e-6)
+    assert render_rays(single, o[:0], d[:0], idx[:0], SAMPLING).rgb.shape == (0, 3)
+
+
 def test_pose_gradient_is_finite_nonzero_and_skips_frozen_weights():
     model = make_model()
     model.requires_grad_(False)

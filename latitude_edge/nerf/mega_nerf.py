@@ -36,8 +36,9 @@ class MegaNeRF(nn.Module):
         """Blended ``rgb`` (N, 3) in [0, 1] and ``sigma`` (N,) at ``xyz`` (N, 3) normalised DRB.
 
         ``dirs`` (N, 3) unit; ``appearance`` as :meth:`MegaNeRFField.appearance_vectors` (one per
-        point or one shared); ``cells`` restricts routing to a subset; each cell's MLP is called
-        on at most ``chunk`` points at a time.
+        point or one shared): an index selects each cell's own ``embedding_a`` row, a float
+        vector is fed as-is to every cell. ``cells`` restricts routing to a subset; each cell's
+        MLP is called on at most ``chunk`` points at a time.
         """
         n = xyz.shape[0]
         weights = routing_weights(xyz, self.layout, cells)
