@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import io
 import math
 
 import numpy as np
 import pytest
+import torch
 
+from latitude_edge.dataset import load_dataset
 from latitude_edge.sim.city import City
+from latitude_edge.sim.lighting import Lighting
+from latitude_export.cli import main
+from latitude_export.commands.synth import SYNTH_GEO_REFERENCE, synthesise
 from latitude_export.dataset_writer import normalisation_for_poses
 from latitude_export.survey import CLEARANCE_M, PRESETS, camera_rotation, plan_survey, plan_test_flight
 
@@ -109,3 +115,61 @@ def test_test_flight_differs_from_survey_and_fits_its_normalisation(default_city
     layers = np.array(preset.altitudes_m)
     assert all(np.abs(layers - a).min() >= 8 for a in preset.test_altitudes_m)
     assert {s.lighting for s in test}.isdisjoint({s.lighting for s in survey})
+
+
+@pytest.fixture(scope="module")
+def small_synth(tmp_path_factory):
+    """A thinned small survey and test flight of city 0 (rendered once for the module)."""
+    root = tmp_path_factory.mktemp("synth")
+    log = io.StringIO()
+    survey = synthesise(0, "small", root / "survey", max_images=4, supersample=1, progress=log)
+    test = synthesise(0, "small", root / "test", kind="test-flight", like=root / "survey", max_images=2, supersample=1, progress=log)
+    return survey.dataset, test.dataset, log.getvalue()
+
+
+def test_synth_survey_loads_with_reader(small_synth, small_city):
+    survey, _, log = small_synth
+    assert len(survey.split("train")) >= 4 and len(survey.split("val")) >= 1
+    assert "synth: " in log and "images/s" in log and "ETA" in log
+    again = load_dataset(survey.root)
+    assert [r.name for r in again] == [r.name for r in survey]
+    assert survey.geo_reference.to_dict() == SYNTH_GEO_REFERENCE.to_dict()
+    assert (survey.side.city_seed, survey.side.city_preset, survey.side.kind) == (0, "small", "survey")
+    top, ground = survey.ray_altitude_range_m
+    assert top < -small_city.max_height_m and ground > 0
+    assert (survey.root / "preview.png").is_file()
+    for r in survey:
+        rgb, depth = survey.load_rgb(r), survey.load_depth(r)
+        assert rgb.shape == (80, 160, 3) and depth.shape == (80, 160)
+        assert rgb.std() > 0.02  # not a blank frame
+        assert Lighting.from_dict(r.lighting).shadows is False
+        assert np.abs(r.c2w_normalised).max() <= 1.0
+        # depth is the distance along each pixel's ray: the hit points lie on the city's surfaces
+        c2w = torch.tensor(r.c2w_metric)
+        o, d = r.camera.rays(c2w)
+        t = torch.tensor(depth.reshape(-1), dtype=torch.float64)
+        hit = torch.isfinite(t)
+        p = (o[hit] + d[hit] * t[hit, None]).numpy()
+        surface = small_city.height_at(p[:, 1], p[:, 2])
+        assert np.median(np.abs(-p[:, 0] - surface)) < 0.5
+        assert np.all(-p[:, 0] > -0.5)
+
+
+def test_synth_test_flight_shares_the_survey_normalisation(small_synth):
+    survey, test, _ = small_synth
+    assert {r.split for r in test} == {"test"} and all(r.appearance_index is None for r in test)
+    assert test.side.kind == "test-flight"
+    assert np.array_equal(test.normalisation.origin_drb, survey.normalisation.origin_drb)
+    assert test.normalisation.pose_scale_factor == survey.normalisation.pose_scale_factor
+    assert load_dataset(test.root, ("test",)).appearance_count == 0
+
+
+def test_synth_command_refuses_bad_arguments(small_synth, tmp_path, capsys):
+    survey, _, _ = small_synth
+    assert main(["synth", "--preset", "small", "--kind", "test-flight", "--out", str(tmp_path / "t")]) == 2
+    assert "needs --like" in capsys.readouterr().err
+    assert main(["synth", "--preset", "small", "--seed", "1", "--kind", "test-flight", "--like", str(survey.root),
+                 "--out", str(tmp_path / "t")]) == 2
+    assert "expected a survey of seed 1 (small)" in capsys.readouterr().err
+    assert main(["synth", "--preset", "small", "--out", str(survey.root)]) == 2
+    assert "not empty" in capsys.readouterr().err

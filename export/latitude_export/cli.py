@@ -8,6 +8,7 @@ from latitude_edge.cli_common import run_tool
 
 COMMANDS: dict[str, str] = {
     "pack": "latitude_export.commands.pack",
+    "synth": "latitude_export.commands.synth",
 }
 
 

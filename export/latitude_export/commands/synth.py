@@ -55,7 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--kind", choices=("survey", "test-flight"), default="survey",
                         help="survey: train + val images; test-flight: a different flight, split test (needs --like)")
     parser.add_argument("--like", type=Path, help="survey directory whose coordinates.pt the test flight reuses")
-    parser.add_argument("--supersample", type=int, default=2, help="renderer supersampling per axis (default 2)")
+    parser.add_argument("--supersample", type=int, default=1,
+                        help="renderer supersampling per axis (default 1: 2 costs about 4x the time)")
     parser.add_argument("--max-images", type=int, help="render only this many images, thinned evenly per split (smoke runs)")
 
 
@@ -73,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def synthesise(seed: int, preset: str, out: Path, kind: str = "survey", like: Path | None = None,
-               supersample: int = 2, max_images: int | None = None, progress: TextIO = sys.stderr) -> SynthResult:
+               supersample: int = 1, max_images: int | None = None, progress: TextIO = sys.stderr) -> SynthResult:
     """Generate city ``seed``/``preset``, plan the flight, render and write it to ``out``.
 
     ``kind`` "survey" writes train + val with a fresh normalisation; "test-flight" writes split
