@@ -8,6 +8,7 @@ from .cli_common import run_tool
 
 COMMANDS: dict[str, str] = {
     "render": "latitude_edge.commands.render",
+    "bench": "latitude_edge.commands.bench",
 }
 
 

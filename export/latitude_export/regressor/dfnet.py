@@ -140,12 +140,12 @@ def load_dfnet_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
     unknown = sorted(set(state) - set(expected))
     if unknown:
         raise ValueError(f"{where}: unexpected key(s) {unknown[:5]} for a DFNet state dict (encoder.*, fc_pose.*, adaptation_layers.*)")
-    missing = sorted(k for k in expected if k not in state and not k.startswith(ADAPTATION_PREFIX))
-    if missing:
-        raise ValueError(f"{where}: missing key(s) {missing[:5]} of the DFNet state dict")
     for k, v in state.items():
         if tuple(v.shape) != expected[k]:
             raise ValueError(f"{where}: key {k!r}: expected shape {list(expected[k])}, got {list(v.shape)}")
+    missing = sorted(k for k in expected if k not in state and not k.startswith(ADAPTATION_PREFIX))
+    if missing:
+        raise ValueError(f"{where}: missing key(s) {missing[:5]} of the DFNet state dict")
     return {k: v.float() for k, v in state.items() if not k.startswith(ADAPTATION_PREFIX)}
 
 

@@ -8,6 +8,7 @@ The legacy TorchScript exporter is used (``dynamo=False``: the dynamo one needs 
 
 from __future__ import annotations
 
+import io
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,15 +33,15 @@ def export_prior(model: nn.Module, out_path: str | Path, contract: PriorContract
     model.eval()
     dummy = torch.rand(1, 3, contract.input_height, contract.input_width, generator=torch.Generator().manual_seed(0))
     batch = {0: "batch"}
+    buffer = io.BytesIO()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # "legacy TorchScript-based ONNX export"
         torch.onnx.export(
-            model, (dummy,), str(out), input_names=[INPUT_NAME], output_names=[POSITION_OUTPUT, QUATERNION_OUTPUT],
+            model, (dummy,), buffer, input_names=[INPUT_NAME], output_names=[POSITION_OUTPUT, QUATERNION_OUTPUT],
             dynamic_axes={INPUT_NAME: batch, POSITION_OUTPUT: batch, QUATERNION_OUTPUT: batch},
             opset_version=opset, dynamo=False,
         )
-    proto = onnx.load(str(out))
-    del proto.metadata_props[:]
+    proto = onnx.load_from_string(buffer.getvalue())
     for key, value in contract.to_metadata().items():
         proto.metadata_props.add(key=key, value=value)
     onnx.checker.check_model(proto)

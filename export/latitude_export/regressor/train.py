@@ -180,7 +180,7 @@ def _train_epoch(model: PoseRegressor, train: PoseImages, syn: PoseImages | None
         optimiser.step()
         scheduler.step()
         for key, value in (("loss", terms.total), ("loss_real", terms.real), ("loss_syn", terms.syn)):
-            sums[key] += float(value) * len(index)
+            sums[key] += float(value.detach()) * len(index)
     return {**{k: v / len(train) for k, v in sums.items()}, "lr": lr}
 
 
