@@ -9,6 +9,8 @@ from latitude_edge.cli_common import run_tool
 COMMANDS: dict[str, str] = {
     "pack": "latitude_export.commands.pack",
     "synth": "latitude_export.commands.synth",
+    "onnx": "latitude_export.commands.onnx",
+    "train-regressor": "latitude_export.commands.train_regressor",
 }
 
 
