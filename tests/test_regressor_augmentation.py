@@ -4,16 +4,22 @@ and the refresh schedule, with a fake renderer."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from maps_fixtures import C2W_DOWN, CAMERA, IMAGE_NAMES, tiny_description, tiny_model
 
 from latitude_edge.camera import PinholeCamera
+from latitude_edge.dataset.reader import ImageRecord
+from latitude_edge.nerf.renderer import MapRenderer
 from latitude_edge.geometry import so3_exp
 from latitude_export.regressor.augmentation import (
     AugmentationConfig, Synthesiser, camera_at_size, mix_appearance, perturbation_angles, render_views, sample_poses,
 )
+from latitude_export.regressor.map_views import MapViewRenderer, check_appearance_rows
 
 
 def _train_poses(n: int = 6, seed: int = 0) -> torch.Tensor:
@@ -107,3 +113,28 @@ def test_synthesiser_renders_only_on_refresh_epochs_within_budget():
     assert len(fake.calls) == 15 and len(synth.views) == 5  # 12 candidate views capped at 5
     with pytest.raises(ValueError, match="memory_budget_bytes"):
         Synthesiser(AugmentationConfig(memory_budget_bytes=10), fake, _train_poses(3), [cam] * 3, [0, 1, 2], 8, 16, seed=0)
+
+
+def test_map_view_renderer_mixes_the_nearest_cells_appearance():
+    description = tiny_description()
+    model = tiny_model(description)
+    renderer = MapRenderer(model, description.normalisation, description.sampling)
+    c2w = C2W_DOWN.copy()
+    c2w[1:, 3] = [30.0, 20.0]  # over the centroid of cell 3 (normalised right 0.25, back 0.25)
+    rgb = MapViewRenderer(renderer)(CAMERA, c2w, (0, 2), 0.25)
+    tables = [cell.embedding_a.weight.detach() for cell in model.cells]
+    expected, _ = renderer.render_image(CAMERA, c2w, 0.75 * tables[3][0] + 0.25 * tables[3][2])
+    np.testing.assert_array_equal(rgb, expected)
+    other, _ = renderer.render_image(CAMERA, c2w, 0.75 * tables[0][0] + 0.25 * tables[0][2])
+    assert np.abs(other - rgb).max() > 1e-4  # the cell's own table matters
+
+
+def test_appearance_rows_must_name_the_same_images_as_the_map():
+    cam = PinholeCamera(8, 6, 6.0, 6.0, 4.0, 3.0)
+    norm = tiny_description().normalisation
+    record = ImageRecord("000001", "train", 1, cam, np.zeros((3, 4)), norm, Path("x.png"))
+    check_appearance_rows(IMAGE_NAMES, [record], "pack")
+    with pytest.raises(ValueError, match="pack: appearance row 1 of training image '000009' is '000001.jpg'"):
+        check_appearance_rows(IMAGE_NAMES, [replace(record, name="000009")], "pack")
+    with pytest.raises(ValueError, match="row 5 .* is 'nothing'"):
+        check_appearance_rows(IMAGE_NAMES, [replace(record, appearance_index=5)], "pack")

@@ -35,7 +35,8 @@ Progress = Callable[[str], None]
 @dataclass(frozen=True)
 class TrainConfig:
     """Optimisation settings: epochs, batch size, learning-rate range, loss weights, seed, how
-    often to validate and to write ``checkpoints/epoch_<k>`` (epochs; 0 = only at the end)."""
+    often to validate and to write ``checkpoints/epoch_<k>`` (epochs; 0 = never: ``regressor.*``
+    always holds the best validation epoch)."""
 
     epochs: int = 100
     batch_size: int = 8
