@@ -88,7 +88,7 @@ class RefineConfig:
     dilation_iterations: int = 1
     appearance: str = "optimise"
     appearance_index: int | None = None
-    appearance_lr: float = 0.01
+    appearance_lr: float = 0.02
     appearance_candidates: int = 16
     cell_radius_m: float | None = None
     convergence: bool = False
