@@ -95,9 +95,9 @@ PRESETS: dict[str, FlightPreset] = {
     # 3 x 6 x 18 = 324 images: 300 train + 24 val at 480x240 (the paper's regressor size).
     "default": FlightPreset("default", 480, 240, 70.0, (45.0, 65.0, 85.0), 6, 18, 24, 0.4, (30.0, 45.0),
                             (55.0, 75.0), 3, 8, (0.0, 40.0)),
-    # 2 x 4 x 6 = 48 images: 42 train + 6 val at 160x80, for tests.
-    "small": FlightPreset("small", 160, 80, 70.0, (50.0, 80.0), 4, 6, 6, 0.4, (30.0, 45.0),
-                          (65.0,), 2, 4, (0.0, 40.0)),
+    # 2 x 4 x 6 = 48 images: 42 train + 6 val at 160x80, for tests (layers clear the ~50 m towers).
+    "small": FlightPreset("small", 160, 80, 70.0, (60.0, 85.0), 4, 6, 6, 0.4, (30.0, 45.0),
+                          (72.0,), 2, 4, (0.0, 40.0)),
 }
 
 

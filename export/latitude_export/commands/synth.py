@@ -41,10 +41,12 @@ PREVIEW_FILE = "preview.png"
 
 @dataclass(frozen=True)
 class SynthResult:
-    """What :func:`synthesise` wrote: the dataset read back, and the render time (seconds)."""
+    """What :func:`synthesise` wrote: the dataset read back, the render time (seconds) and the
+    largest finite depth of any pixel (metres; a NeRF's ``far`` must reach it)."""
 
     dataset: Dataset
     seconds: float
+    max_depth_m: float
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -68,7 +70,9 @@ def run(args: argparse.Namespace) -> int:
     n = ds.normalisation
     print(f"wrote {ds.root}: {args.kind} of city seed {args.seed} ({args.preset}), {counts} images at {cam.width}x{cam.height}")
     print(f"  coordinates.pt: origin_drb {np.round(n.origin_drb, 2).tolist()} m, pose_scale_factor {n.pose_scale_factor:.2f} m")
-    print(f"  ray_altitude_range_m {list(ds.ray_altitude_range_m)}, depth and lighting in {SIDE_FILE}, preview {ds.root / PREVIEW_FILE}")
+    print(f"  ray_altitude_range_m {np.round(ds.ray_altitude_range_m, 2).tolist()}, longest ray {result.max_depth_m:.1f} m = "
+          f"{result.max_depth_m / n.pose_scale_factor:.2f} normalised units (upstream far: 2)")
+    print(f"  depth and lighting per image in {SIDE_FILE}; preview {ds.root / PREVIEW_FILE}")
     print(f"  rendered in {result.seconds:.1f} s ({len(ds) / max(result.seconds, 1e-9):.2f} images/s, supersample {args.supersample})")
     return 0
 
@@ -107,9 +111,10 @@ def synthesise(seed: int, preset: str, out: Path, kind: str = "survey", like: Pa
     except FileExistsError as e:
         raise UserError(str(e)) from None
     camera = flight.camera()
-    start = time.monotonic()
+    start, max_depth = time.monotonic(), 0.0
     for i, shot in enumerate(shots):
         rgb, depth = render_rgbd(city, camera, shot.c2w, shot.lighting, supersample=supersample)
+        max_depth = max(max_depth, float(depth[np.isfinite(depth)].max(initial=0.0)))
         try:
             writer.add(shot.name, shot.split, camera, shot.c2w, rgb, depth, shot.lighting.to_dict(), shot.original_name)
         except ValueError as e:
@@ -119,7 +124,7 @@ def synthesise(seed: int, preset: str, out: Path, kind: str = "survey", like: Pa
     writer.close()
     dataset = load_dataset(Path(out), ("test",) if kind == "test-flight" else ("train", "val"))
     write_preview(dataset, Path(out) / PREVIEW_FILE)
-    return SynthResult(dataset, seconds)
+    return SynthResult(dataset, seconds, max_depth)
 
 
 def write_preview(dataset: Dataset, path: Path, count: int = 6) -> None:
