@@ -1,0 +1,94 @@
+"""``latitude-export train-nerf``: train the Mega-NeRF cells of a dataset on the CPU."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from latitude_edge.cli_common import UserError
+from latitude_edge.dataset import DatasetError, load_dataset
+from latitude_edge.maps.checkpoint import load_map_checkpoint
+from latitude_edge.maps.description import MapDescription
+from latitude_edge.nerf.config import FieldConfig, SamplingConfig
+from latitude_edge.nerf.renderer import MapRenderer
+
+from ..nerf_training.evaluation import evaluate_views
+from ..nerf_training.grid import grid_layout
+from ..nerf_training.report import write_report
+from ..nerf_training.trainer import TrainSettings, train_cells
+
+HELP = "Train Mega-NeRF cells on a dataset in the upstream layout (resumable; writes a report)."
+
+#: Samples per ray (coarse, fine) of each profile; the paper's are upstream's defaults.
+PROFILE_SAMPLES = {"paper": (256, 512), "edge": (64, 64)}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", type=Path, required=True, help="dataset root (upstream Mega-NeRF layout)")
+    p.add_argument("--grid", type=int, nargs=2, metavar=("GX", "GY"), required=True, help="cell grid (upstream --grid_dim)")
+    p.add_argument("--profile", choices=sorted(PROFILE_SAMPLES), default="edge", help="architecture and sampling profile")
+    p.add_argument("--out", type=Path, required=True, help="output map checkpoint directory (resumes if it holds a run)")
+    p.add_argument("--iterations", type=int, default=TrainSettings.iterations, help="training steps per cell")
+    p.add_argument("--batch-rays", type=int, default=TrainSettings.batch_rays, help="rays per step")
+    p.add_argument("--lr", type=float, default=TrainSettings.lr, help="Adam learning rate (decays by 10x over the run)")
+    p.add_argument("--depth-weight", type=float, default=None,
+                   help="weight of the L1 depth term in metres (default: 0.01 when the dataset has depth, else 0)")
+    p.add_argument("--pixels-per-image", type=int, default=None, help="random pixels kept per image (default: all)")
+    p.add_argument("--samples", type=int, nargs=2, metavar=("COARSE", "FINE"), default=None,
+                   help="samples per ray (default: the profile's)")
+    p.add_argument("--altitude-range", type=float, nargs=2, metavar=("TOP", "GROUND"), default=None,
+                   help="metric DRB down-coordinates of the geometry slab (default: from the dataset side file)")
+    p.add_argument("--boundary-margin", type=float, default=1.15, help="cell overlap (upstream 1.15)")
+    p.add_argument("--eval-every", type=int, default=TrainSettings.eval_every, help="steps between held-out PSNR checks")
+    p.add_argument("--checkpoint-every", type=int, default=TrainSettings.checkpoint_every, help="steps between checkpoints")
+    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast (upstream trains with AMP)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def run(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    try:
+        dataset = load_dataset(args.data)
+    except DatasetError as e:
+        raise UserError(str(e)) from None
+    description = _describe(args, dataset)
+    has_depth = any(r.depth_path is not None for r in dataset.records)
+    depth_weight = args.depth_weight if args.depth_weight is not None else (0.01 if has_depth else 0.0)
+    settings = TrainSettings(iterations=args.iterations, batch_rays=args.batch_rays, lr=args.lr, depth_weight=depth_weight,
+                             eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
+                             pixels_per_image=args.pixels_per_image, seed=args.seed, bf16=args.bf16)
+    try:
+        training = train_cells(dataset, description, args.out, settings)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    description, model = load_map_checkpoint(args.out)
+    renderer = MapRenderer(model.eval(), description.normalisation, description.sampling)
+    views = evaluate_views(renderer, dataset, list(dataset.split("val")))
+    meta = {"data": str(args.data), "profile": args.profile, "grid": list(args.grid), "wall_time_s": time.perf_counter() - t0}
+    report = write_report(args.out, training, views, meta)
+    val = report["val"]
+    print(f"wrote {args.out} (map checkpoint, report.md, report.json, val_views.png, curves.png)")
+    if val:
+        print(f"val PSNR mean {val['psnr_mean_db']:.2f} dB, worst {val['psnr_worst_db']:.2f} dB; "
+              f"median depth error {val['depth_median_err_m']} m; {meta['wall_time_s'] / 60:.1f} min")
+    return 0
+
+
+def _describe(args: argparse.Namespace, dataset) -> MapDescription:
+    norm = dataset.normalisation
+    altitude = args.altitude_range if args.altitude_range is not None else dataset.ray_altitude_range_m
+    if altitude is None:
+        raise UserError(f"{args.data}: no ray_altitude_range in the dataset side file; pass --altitude-range TOP GROUND (metres, DRB down)")
+    coarse, fine = args.samples if args.samples is not None else PROFILE_SAMPLES[args.profile]
+    sampling = SamplingConfig(coarse, fine, near=1.0 / norm.pose_scale_factor, far=2.0,
+                              altitude_range=(norm.altitude_to_normalised(altitude[0]), norm.altitude_to_normalised(altitude[1])))
+    positions = np.stack([r.c2w_normalised[:, 3] for r in dataset.records])
+    layout = grid_layout(positions, tuple(args.grid), args.boundary_margin)
+    names = [r.name for r in sorted((r for r in dataset.records if r.appearance_index is not None), key=lambda r: r.appearance_index)]
+    profile = FieldConfig.paper if args.profile == "paper" else FieldConfig.edge
+    field = profile(dataset.appearance_count)
+    return MapDescription(norm, dataset.geo_reference, sampling, layout, [field] * layout.cell_count, names)

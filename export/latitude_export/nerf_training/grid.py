@@ -1,0 +1,24 @@
+"""Cell centroids as upstream ``create_cluster_masks.py`` places them (upstream.md §1.2)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from latitude_edge.nerf.config import CellLayout
+
+
+def grid_layout(camera_positions: np.ndarray, grid: tuple[int, int], boundary_margin: float = 1.15,
+                cluster_2d: bool = False) -> CellLayout:
+    """A (G0, G1) grid over the spread of ``camera_positions`` (P, 3) normalised DRB.
+
+    centroid[i, j] = (0, min_y + (i + 1/2) range_y / G0, min_z + (j + 1/2) range_z / G1),
+    row-major (i outer); the down coordinate is 0 as upstream, even without ``cluster_2d``.
+    """
+    g0, g1 = (int(g) for g in grid)
+    if g0 < 1 or g1 < 1:
+        raise ValueError(f"grid: expected two positive integers, got {grid}")
+    lo = camera_positions.min(0)
+    span = camera_positions.max(0) - lo
+    centroids = [(0.0, lo[1] + (i + 0.5) * span[1] / g0, lo[2] + (j + 0.5) * span[2] / g1)
+                 for i in range(g0) for j in range(g1)]
+    return CellLayout(np.asarray(centroids, np.float32), (g0, g1), boundary_margin, cluster_2d)
