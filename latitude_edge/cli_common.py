@@ -2,7 +2,8 @@
 
 Each subcommand is a module exposing ``HELP: str``, ``add_arguments(parser)`` and
 ``run(args) -> int``; a tool lists its subcommands by name and module path, so adding a command
-touches one line. Errors that users can fix (bad input files, bad options) are raised as
+touches one line. Only the chosen command's module is imported (``serve --help`` must not pay
+for torch), except for the tool's own ``--help``, which lists them all. Errors that users can fix (bad input files, bad options) are raised as
 :class:`UserError` and printed without a traceback.
 """
 
@@ -20,11 +21,14 @@ class UserError(Exception):
 
 def run_tool(prog: str, description: str, commands: dict[str, str], argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` for ``prog`` whose subcommands are ``{name: module path}``; run one."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(prog=prog, description=description)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    wanted = [chosen] if chosen in commands else list(commands)
     modules = {}
-    for name, path in commands.items():
-        mod = importlib.import_module(path)
+    for name in wanted:
+        mod = importlib.import_module(commands[name])
         modules[name] = mod
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
         mod.add_arguments(p)
