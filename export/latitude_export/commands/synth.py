@@ -111,7 +111,7 @@ def synthesise(seed: int, preset: str, out: Path, kind: str = "survey", like: Pa
     except FileExistsError as e:
         raise UserError(str(e)) from None
     camera = flight.camera()
-    start, max_depth = time.monotonic(), 0.0
+    start, max_depth, bar = time.monotonic(), 0.0, _Progress(progress, len(shots))
     for i, shot in enumerate(shots):
         rgb, depth = render_rgbd(city, camera, shot.c2w, shot.lighting, supersample=supersample)
         max_depth = max(max_depth, float(depth[np.isfinite(depth)].max(initial=0.0)))
@@ -119,7 +119,7 @@ def synthesise(seed: int, preset: str, out: Path, kind: str = "survey", like: Pa
             writer.add(shot.name, shot.split, camera, shot.c2w, rgb, depth, shot.lighting.to_dict(), shot.original_name)
         except ValueError as e:
             raise UserError(str(e)) from None
-        _report(progress, i + 1, len(shots), time.monotonic() - start)
+        bar.update(i + 1)
     seconds = time.monotonic() - start
     writer.close()
     dataset = load_dataset(Path(out), ("test",) if kind == "test-flight" else ("train", "val"))
@@ -184,15 +184,25 @@ def _survey_normalisation(like: Path, seed: int, preset: str) -> Normalisation:
     return normalisation
 
 
-def _report(stream: TextIO, done: int, total: int, elapsed: float) -> None:
-    """Progress line: count/total, images/s and ETA (overwritten in place on a terminal)."""
-    tty = stream.isatty()
-    if not (tty or done == total or done % max(1, total // 10) == 0):
-        return
-    rate = done / max(elapsed, 1e-9)
-    eta = (total - done) / rate if rate > 0 else float("inf")
-    line = f"synth: {done}/{total} images  {rate:.2f} images/s  ETA {eta:.0f} s"
-    stream.write(f"\r{line}" if tty else f"{line}\n")
-    if tty and done == total:
-        stream.write("\n")
-    stream.flush()
+class _Progress:
+    """Progress line on ``stream``: count/total, images/s and ETA; overwritten in place on a
+    terminal, else one line every ``LOG_EVERY_S`` seconds and at the end."""
+
+    LOG_EVERY_S = 15.0
+
+    def __init__(self, stream: TextIO, total: int) -> None:
+        self.stream, self.total = stream, total
+        self.start = self.last = time.monotonic()
+
+    def update(self, done: int) -> None:
+        now = time.monotonic()
+        tty = self.stream.isatty()
+        if not (tty or done == self.total or now - self.last >= self.LOG_EVERY_S):
+            return
+        self.last = now
+        rate = done / max(now - self.start, 1e-9)
+        line = f"synth: {done}/{self.total} images  {rate:.2f} images/s  ETA {(self.total - done) / rate:.0f} s"
+        self.stream.write(f"\r{line}" if tty else f"{line}\n")
+        if tty and done == self.total:
+            self.stream.write("\n")
+        self.stream.flush()
