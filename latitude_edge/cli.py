@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from .cli_common import run_tool
 
 COMMANDS: dict[str, str] = {
+    "serve": "latitude_edge.commands.serve",
     "render": "latitude_edge.commands.render",
     "bench": "latitude_edge.commands.bench",
 }
