@@ -11,6 +11,7 @@ COMMANDS: dict[str, str] = {
     "synth": "latitude_export.commands.synth",
     "onnx": "latitude_export.commands.onnx",
     "train-regressor": "latitude_export.commands.train_regressor",
+    "import-upstream": "latitude_export.commands.import_upstream",
 }
 
 
