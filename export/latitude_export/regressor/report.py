@@ -47,10 +47,12 @@ def _markdown(result: TrainResult, settings: dict[str, Any]) -> str:
 def _plot(result: TrainResult, path: Path) -> None:
     epochs = [row["epoch"] + 1 for row in result.history]
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(epochs, [row["loss"] for row in result.history], label="train total")
-    ax.plot(epochs, [row["loss_real"] for row in result.history], label="train real")
     if any(row["loss_syn"] for row in result.history):
+        ax.plot(epochs, [row["loss"] for row in result.history], label="train total (real + beta syn)")
+        ax.plot(epochs, [row["loss_real"] for row in result.history], label="train real")
         ax.plot(epochs, [row["loss_syn"] for row in result.history], label="train synthetic")
+    else:
+        ax.plot(epochs, [row["loss"] for row in result.history], label="train (real only)")
     val = [(row["epoch"] + 1, row["val"]["loss"]) for row in result.history if "val" in row]
     if val:
         ax.plot(*zip(*val), "o-", label="val (real)")
