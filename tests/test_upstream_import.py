@@ -93,7 +93,8 @@ def test_grid_description_follows_the_upstream_files(grid_map):
     assert sorted(c for cells in manifest.tile_cells.values() for c in cells) == [0, 1, 2, 3]
 
 
-def test_forward_is_never_called(grid_map, tmp_path, monkeypatch):
+@pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
+def test_forward_is_never_called(grid_map):
     """The LATITUDE container's compiled forward needs CUDA; the importer reads weights only."""
     d, latitude, _, _ = grid_map
     if latitude:

@@ -8,7 +8,7 @@ import torch
 import upstream_import_fixtures as fx
 
 from latitude_edge.frames import GeoReference
-from latitude_export.upstream_import.errors import UpstreamImportError
+from latitude_export.upstream_import.errors import UpstreamImportError, UpstreamImportWarning
 from latitude_export.upstream_import.importer import UpstreamFiles, build_map
 
 GEO = GeoReference(47.37, 8.54, 408.0)
@@ -152,3 +152,18 @@ def test_unsupported_layouts_are_refused_by_name(base, tmp_path):
     cells[1].affine = torch.nn.Linear(48, 12)
     path = fx.save_container(tmp_path / "affine.pt", cells, fx.CENTROIDS_2X2[:2], (1, 2))
     _fails(_files(base, container=path), r"sub_module_1: key 'affine.weight' is an affine_appearance model")
+
+
+def test_hparams_supply_what_the_config_lacks_and_doubtful_options_warn(base, tmp_path):
+    config = tmp_path / "training.yaml"
+    config.write_text("\n".join(line for line in fx.config_text().splitlines()
+                                if not line.startswith(("ray_altitude_range", "no_bg_nerf"))) + "\nno_center_pixels: True\n")
+    hparams = tmp_path / "hparams.txt"
+    hparams.write_text(f"ray_altitude_range: [{fx.ALTITUDE_M[0]}, {fx.ALTITUDE_M[1]}]\nboundary_margin: 1.3\n")
+    with pytest.warns(UpstreamImportWarning) as record:
+        description, _ = build_map(_files(base, config=config, hparams=hparams), GEO)
+    messages = " | ".join(str(w.message) for w in record)
+    assert "upstream default bg_nerf is on (no 'no_bg_nerf: True') but the model has no background NeRF" in messages
+    assert "training.yaml: center_pixels is off" in messages
+    assert description.sampling.altitude_range == pytest.approx(fx.ALTITUDE_N)
+    assert description.layout.boundary_margin == 1.3

@@ -16,6 +16,7 @@ refused by name.
 
 from __future__ import annotations
 
+import functools
 import warnings
 
 import torch
@@ -115,9 +116,14 @@ def _trunk(weights: dict[str, torch.Tensor], layer_dim: int, xyz_pe: int, name: 
     return layers, tuple(skips)
 
 
+@functools.lru_cache(maxsize=8)
+def _field_shapes(config: FieldConfig) -> dict[str, tuple[int, ...]]:
+    with torch.device("meta"):  # shapes only
+        return {k: tuple(v.shape) for k, v in MegaNeRFField(config).state_dict().items()}
+
+
 def _check_against_field(weights: dict[str, torch.Tensor], config: FieldConfig, name: str) -> None:
-    with torch.device("meta"):
-        expected = {k: tuple(v.shape) for k, v in MegaNeRFField(config).state_dict().items()}
+    expected = _field_shapes(config)
     unexpected = sorted(set(weights) - set(expected))
     if unexpected:
         raise UpstreamImportError(f"{name}: unexpected key(s) {unexpected} for the inferred architecture {config.to_dict()}")
