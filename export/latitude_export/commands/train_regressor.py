@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
 
 from latitude_edge.cli_common import UserError, size_argument
-from latitude_edge.dataset.reader import load_dataset
+from latitude_edge.dataset.reader import ImageRecord, load_dataset
 from latitude_edge.maps.tile_pack import load_map
 
 from ..regressor.augmentation import AugmentationConfig, Synthesiser
@@ -79,8 +80,11 @@ def run(args: argparse.Namespace) -> int:
     norm = dataset.normalisation
     config = PROFILES[args.profile](input_height=height, input_width=width,
                                     position_origin_m=tuple(float(x) for x in norm.origin_drb), position_scale_m=norm.pose_scale_factor)
-    train = load_pose_images(dataset, train_records, height, width, progress)
-    val = load_pose_images(dataset, val_records, height, width, progress) if val_records else None
+    try:
+        train = load_pose_images(dataset, train_records, height, width, progress)
+        val = load_pose_images(dataset, val_records, height, width, progress) if val_records else None
+    except ValueError as e:  # DatasetError names the image file
+        raise UserError(str(e)) from None
     synthesiser = None if aug_cfg is None else _synthesiser(args.map, aug_cfg, train_records, height, width, args.seed)
     torch.manual_seed(args.seed)
     model = PoseRegressor(config)
@@ -101,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _synthesiser(map_dir: Path, config: AugmentationConfig, records, height: int, width: int, seed: int) -> Synthesiser:
+def _synthesiser(map_dir: Path, config: AugmentationConfig, records: Sequence[ImageRecord], height: int, width: int, seed: int) -> Synthesiser:
     try:
         description, renderer = load_map(map_dir)
         check_appearance_rows(description.image_names, records, str(map_dir))
