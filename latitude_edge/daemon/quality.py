@@ -9,6 +9,7 @@ accepted pose (``motion``): ``motion_slack_m + max_speed_m_s * dt`` metres and
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +49,7 @@ def motion_bound(gate: GateSection, dt_s: float) -> tuple[float, float]:
 def pose_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """Translation (metres) and rotation (degrees) between two (3, 4) poses."""
     ang = geodesic_angle(torch.from_numpy(np.asarray(a[:, :3], np.float64)), torch.from_numpy(np.asarray(b[:, :3], np.float64)))
-    return float(np.linalg.norm(np.asarray(a)[:, 3] - np.asarray(b)[:, 3])), float(np.degrees(ang))
+    return float(np.linalg.norm(np.asarray(a)[:, 3] - np.asarray(b)[:, 3])), math.degrees(float(ang))
 
 
 def check(result: LocalisationResult, usec: int, gate: GateSection, previous: PoseStamp | None) -> Verdict:
