@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from latitude_edge.nerf.renderer import MapRenderer
-from latitude_edge.refine import STOP_CONVERGED, STOP_MAX_STEPS, RefineConfig, method_config, pose_errors, refine_pose
+from latitude_edge.refine import STOP_LOSS_PLATEAU, STOP_MAX_STEPS, STOP_POSE_CONVERGED, RefineConfig, method_config, pose_errors, refine_pose
 from test_refine_scene import DIR_BANDS, XYZ_BANDS, build_renderer, gt_pose, observation, perturbed, scene_camera
 
 # Small budget: 128 rays x (16 + 16) samples per step.
@@ -126,20 +126,32 @@ def test_convergence_stops_after_the_band_schedule_has_opened(scene):
                        converge_translation_m=5.0, converge_rotation_deg=5.0)
     res = refine_pose(image, scene_camera(), START, renderer, cfg)
     # full band from step 20 ((0.5 + 0.4) * 7 >= 6); 4 poses at full band -> stops after step 23
-    assert (res.stop_reason, res.steps) == (STOP_CONVERGED, 24)
+    assert (res.stop_reason, res.steps) == (STOP_POSE_CONVERGED, 24)
     assert res.history.xyz_bands_on[19] < 7 and res.history.xyz_bands_on[20] == 7
     assert res.history.pose_steps[-1] == 23
     res = refine_pose(image, scene_camera(), START, renderer, cfg.replace(min_steps=30))
-    assert (res.stop_reason, res.steps) == (STOP_CONVERGED, 30)
+    assert (res.stop_reason, res.steps) == (STOP_POSE_CONVERGED, 30)
 
 
 def test_convergence_with_tight_thresholds_still_stops_early(scene):
     renderer, image = scene
     cfg = method_config("manifold", FAST.replace(steps=150, convergence=True, converge_window=10,
-                                                converge_translation_m=0.02, converge_rotation_deg=0.02))
+                                                converge_translation_m=0.02, converge_rotation_deg=0.02,
+                                                converge_loss_rel=None))
     res = refine_pose(image, scene_camera(), START, renderer, cfg)
-    assert res.stop_reason == STOP_CONVERGED and res.steps < 150
+    assert res.stop_reason == STOP_POSE_CONVERGED and res.steps < 150
     assert pose_errors(res.c2w, gt_pose())[0] < 0.2
+
+
+def test_loss_plateau_stops_when_the_loss_no_longer_falls(scene):
+    renderer, image = scene
+    cfg = method_config("manifold", FAST.replace(steps=100, convergence=True, converge_window=5,
+                                                converge_translation_m=1e-9, converge_rotation_deg=1e-9,
+                                                converge_loss_rel=0.9))
+    res = refine_pose(image, scene_camera(), START, renderer, cfg)
+    assert res.stop_reason == STOP_LOSS_PLATEAU and 10 <= res.steps < 100
+    losses = res.history.losses
+    assert np.mean(losses[-5:]) > 0.1 * np.mean(losses[-10:-5])
 
 
 def test_appearance_modes(scene):

@@ -9,9 +9,9 @@ from .baselines import METHODS, method_config
 from .config import PRESETS, RefineConfig, preset
 from .metrics import pose_errors
 from .optimiser import refine_pose
-from .result import STOP_CONVERGED, STOP_MAX_STEPS, RefineHistory, RefineResult
+from .result import STOP_LOSS_PLATEAU, STOP_MAX_STEPS, STOP_POSE_CONVERGED, RefineHistory, RefineResult
 
 __all__ = [
     "METHODS", "method_config", "PRESETS", "RefineConfig", "preset", "pose_errors", "refine_pose",
-    "STOP_CONVERGED", "STOP_MAX_STEPS", "RefineHistory", "RefineResult",
+    "STOP_LOSS_PLATEAU", "STOP_MAX_STEPS", "STOP_POSE_CONVERGED", "RefineHistory", "RefineResult",
 ]

@@ -60,9 +60,11 @@ class RefineConfig:
     estimate, always including the nearest (``None``: half the map's ``pose_scale_factor``),
     re-selected every step (:meth:`MapRenderer.cells_near`).
 
-    Stopping: always at ``steps``; with ``convergence`` also once the pose moved less than
-    ``converge_translation_m`` and ``converge_rotation_deg`` over the last ``converge_window``
-    steps at full bandwidth, and not before ``min_steps``.
+    Stopping: always at ``steps``; with ``convergence`` also, at full bandwidth and not before
+    ``min_steps``, once the pose moved less than ``converge_translation_m`` and
+    ``converge_rotation_deg`` over the last ``converge_window`` steps, or (``converge_loss_rel``
+    not ``None``) once the mean loss of the last window is not ``converge_loss_rel`` (a
+    fraction) below that of the window before (:mod:`latitude_edge.refine.stopping`).
 
     Reporting: residuals before / after on ``eval_rays`` fixed random pixels (``None``:
     ``rays_per_step``) at full bandwidth; the pose is recorded every ``pose_every`` steps.
@@ -95,6 +97,7 @@ class RefineConfig:
     converge_window: int = 25
     converge_translation_m: float = 0.01
     converge_rotation_deg: float = 0.05
+    converge_loss_rel: float | None = 0.01
     min_steps: int = 0
     eval_rays: int | None = None
     pose_every: int = 10
@@ -111,7 +114,7 @@ class RefineConfig:
                 _check_int(name, getattr(self, name), 2 if name == "coarse_samples" else (1 if name == "eval_rays" else 0))
         for name in ("lr", "lr_decay_base", "lr_decay_steps", "appearance_lr", "converge_translation_m", "converge_rotation_deg"):
             _check_positive(name, getattr(self, name))
-        for name in ("translation_unit_m", "cell_radius_m"):
+        for name in ("translation_unit_m", "cell_radius_m", "converge_loss_rel"):
             if getattr(self, name) is not None:
                 _check_positive(name, getattr(self, name))
         for name, allowed in (("parametrisation", PARAMETRISATIONS), ("schedule", BandSchedule.KINDS),
@@ -161,8 +164,8 @@ def _check_positive(name: str, v: Any) -> None:
 #: Named budgets. ``edge`` is sized for two CPU cores and the edge field profile (4x128).
 PRESETS: dict[str, RefineConfig] = {
     "paper": RefineConfig(steps=500, rays_per_step=2048, coarse_samples=256, fine_samples=512),
-    "edge": RefineConfig(steps=150, rays_per_step=256, coarse_samples=32, fine_samples=32, band_update_every=15,
-                         lr_decay_steps=30.0, convergence=True, min_steps=60, converge_window=20),
+    "edge": RefineConfig(steps=200, rays_per_step=256, coarse_samples=32, fine_samples=32, band_update_every=20,
+                         lr_decay_steps=60.0, convergence=True, converge_window=20),
 }
 
 

@@ -25,7 +25,7 @@ from .appearance import Appearance, choose_appearance
 from .config import RefineConfig
 from .parametrisation import make_parametrisation
 from .pixel_sampling import PixelSampler
-from .result import STOP_CONVERGED, STOP_MAX_STEPS, RefineHistory, RefineResult
+from .result import STOP_MAX_STEPS, RefineHistory, RefineResult
 from .stopping import ConvergenceMonitor
 
 #: ``progress(step, loss)`` is called after every step when given.
@@ -58,7 +58,8 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
     schedule = config.band_schedule()
     model = renderer.model
     history = RefineHistory(pose_steps=[-1], poses=[pose.c2w_final()])
-    monitor = ConvergenceMonitor(config.converge_window, config.converge_translation_m, config.converge_rotation_deg)
+    monitor = ConvergenceMonitor(config.converge_window, config.converge_translation_m, config.converge_rotation_deg,
+                                 config.converge_loss_rel)
 
     with _frozen(model):
         cells = renderer.cells_near(pose.c2w_final()[:, 3], radius)
@@ -112,10 +113,11 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
                 history.poses.append(c2w_now)
             if progress is not None:
                 progress(step, history.losses[-1])
-            full_band = bool(xyz_w.min() >= 1 and dir_w.min() >= 1)
-            if config.convergence and full_band and monitor.update(c2w_now) and steps_done >= config.min_steps:
-                stop_reason = STOP_CONVERGED
-                break
+            if config.convergence and bool(xyz_w.min() >= 1 and dir_w.min() >= 1):
+                reason = monitor.update(c2w_now, history.losses[-1])
+                if reason is not None and steps_done >= config.min_steps:
+                    stop_reason = reason
+                    break
 
         c2w_final = pose.c2w_final()
         if history.pose_steps[-1] != steps_done - 1:

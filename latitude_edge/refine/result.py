@@ -8,7 +8,8 @@ import numpy as np
 
 #: ``RefineResult.stop_reason`` values.
 STOP_MAX_STEPS = "max_steps"
-STOP_CONVERGED = "converged"
+STOP_POSE_CONVERGED = "pose_converged"
+STOP_LOSS_PLATEAU = "loss_plateau"
 
 
 @dataclass
@@ -42,7 +43,7 @@ class RefineResult:
     """Outcome of :func:`latitude_edge.refine.refine_pose`.
 
     ``c2w``: refined metric c2w (3, 4) float64 (a proper rigid pose). ``stop_reason``:
-    :data:`STOP_MAX_STEPS` or :data:`STOP_CONVERGED`. ``steps``: Adam steps taken.
+    :data:`STOP_MAX_STEPS`, :data:`STOP_POSE_CONVERGED` or :data:`STOP_LOSS_PLATEAU`. ``steps``: Adam steps taken.
     ``initial_residual`` / ``final_residual``: photometric MSE at the initial / refined pose on
     the same fixed random pixels at full bandwidth. ``wall_time_s``: seconds for the whole call.
     ``method``: ``"<parametrisation>+<schedule>"``. ``appearance``: what was rendered with
