@@ -53,6 +53,11 @@ def test_default_preset_meets_the_brief(default):
     assert all(v > 0 for v in s["blocks"].values())
     aabb = np.array([b.aabb_yz() for b in default.boxes])
     assert np.abs(aabb).max() <= default.extent_m
+    lay = default.layout
+    blocks = [lay.block_bounds(i, j) for i in range(len(lay.lines_y) - 1) for j in range(len(lay.lines_z) - 1)]
+    for b in default.buildings:  # every building stays inside one block (off the streets)
+        y0, y1, z0, z1 = (f(v) for f, v in zip((min, max, min, max), zip(*[x.aabb_yz() for x in b.boxes])))
+        assert any(by0 <= y0 and y1 <= by1 and bz0 <= z0 and z1 <= bz1 for by0, by1, bz0, bz1 in blocks)
     sm = City.generate(1, "small").to_summary()
     assert sm["footprint_m"] == 120 and 8 <= sm["buildings"] <= 20
 

@@ -396,7 +396,7 @@ class _Generator:
             boxes = [mk(cy, cz, hy, hz, 0.0, podium), mk(ty, tz, hy * fy, hz * fz, podium, self._height(max(podium + 8, 18.0), 56.0))]
         else:  # rotated box fitted inside the lot
             yaw = np.radians(self._u(12.0, 35.0) * self._pick((-1, 1)))
-            c, s = np.cos(yaw), np.sin(yaw)
+            c, s = np.cos(yaw), abs(np.sin(yaw))
             ratio = self._u(0.5, 1.0)
             # Half sizes (a, a * ratio) whose rotated extent fits (hy, hz).
             a = min(hy / (c + ratio * s), hz / (s + ratio * c))

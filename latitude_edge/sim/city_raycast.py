@@ -12,7 +12,8 @@ cell, unless it passes above the cell's highest item, and a ray stops as soon as
 so far lies before the exit of its current cell. There is no per-pixel Python loop; the loop runs
 over grid steps (at most ``ny + nz``), on ever fewer rays.
 
-A ray that starts inside a box does not hit that box (there are no interiors to see).
+A ray that starts inside a box does not hit that box (there are no interiors to see). Public
+entry points run torch single-threaded (:data:`RENDER_THREADS`, :func:`render_threads`).
 """
 
 from __future__ import annotations
@@ -285,6 +286,9 @@ def cast(pc: PackedCity, o: torch.Tensor, d: torch.Tensor, t_max: torch.Tensor |
         keep = torch.nonzero(~done).squeeze(1)
         if keep.numel() < done.numel():
             fs, ints = fs.index_select(1, keep), ints.index_select(1, keep)
+    if t_max is not None:  # a cell's items may lie beyond t_max
+        beyond = best_t > t_max
+        best_t[beyond], best_kind[beyond] = torch.inf, KIND_NONE
     return Hits(best_t, best_kind, best_idx)
 
 

@@ -60,8 +60,9 @@ def _surfaces(city: City, pc: PackedCity, o, d, hits, depth, pixel_angle: float,
         ell = pc.ell_table[:, k].T
         nrm = (p[e] - ell[:, :3]) * ell[:, 3:] ** 2
         nrm = nrm / nrm.norm(dim=-1, keepdim=True)
-        normal[e] = nrm
-        albedo[e] = tex.foliage_albedo(pc.ell_colour[k], p[e], -nrm[:, 0], width(e, (nrm * d[e]).sum(-1)), tt.salt)
+        w = width(e, (nrm * d[e]).sum(-1))
+        normal[e] = tex.foliage_normal(nrm, p[e], w, tt.salt)
+        albedo[e] = tex.foliage_albedo(pc.ell_colour[k], p[e], -nrm[:, 0], w, tt.salt)
     b = torch.nonzero(hits.kind == KIND_BOX).squeeze(1)
     if b.numel():
         normal[b], albedo[b] = _box_surfaces(tt, pc, hits.index[b], o[b], d[b], p[b], depth[b], width, b)

@@ -132,6 +132,19 @@ def fbm(p: torch.Tensor, w: torch.Tensor, wavelength: float, octaves: int, salt:
     return out / total
 
 
+def spots(a: torch.Tensor, b: torch.Tensor, w: torch.Tensor, size: float, density: float, salt: int) -> torch.Tensor:
+    """Sparse rectangles on a ``size`` grid over ``(a, b)`` metres: signed intensity (N,) in
+    [-1, 1] inside a rectangle, 0 elsewhere (rectangles stay inside their cell, so the hash
+    discontinuities at cell borders never show). ``density`` is the fraction of cells used."""
+    ia, ib = cell_index(a, size), cell_index(b, size)
+    h = hash01(ia, ib, salt=salt)
+    shape = hash01(ib, ia, salt=salt + 1)
+    half_a, half_b = (0.15 + 0.28 * shape) * size, (0.43 - 0.28 * shape) * size
+    cover = box_coverage(a - (ia + 0.5) * size, half_a, w) * box_coverage(b - (ib + 0.5) * size, half_b, w)
+    sign = (h - (1 - density)) / density * 2 - 1
+    return cover * sign * (h > 1 - density).float() * (1 - w / size).clamp(0.0, 1.0)
+
+
 def mix(a: torch.Tensor, b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """Per-row blend ``a + (b - a) * t`` of colours (N, 3) (or (3,)) with weights ``t`` (N,)."""
     return a + (b - a) * t[:, None]
@@ -272,7 +285,8 @@ def _block_local(tt, y, z, bi, bj):
 
 def _courtyard(tt, y, z, w, bi, bj) -> torch.Tensor:
     p = torch.stack([y, z], -1)
-    base = _shade(rgb((0.58, 0.56, 0.52), y).expand(y.shape[0], 3), 1 + 0.08 * fbm(p, w, 2.0, 4, tt.salt + 5))
+    base = _shade(rgb((0.58, 0.56, 0.52), y).expand(y.shape[0], 3),
+                  1 + 0.08 * fbm(p, w, 2.0, 4, tt.salt + 5) + 0.12 * spots(y + 0.7, z + 0.7, w, 1.5, 0.3, tt.salt + 18))
     joints = torch.maximum(pulses(y, 1.5, 0.05, w), pulses(z, 1.5, 0.05, w))
     base = mix(base, rgb((0.42, 0.41, 0.39), y), 0.6 * joints)
     lawn = ((fbm(p, torch.zeros_like(w), 18.0, 1, tt.salt + 6) - 0.15) / 0.1).clamp(0.0, 1.0)
@@ -284,10 +298,11 @@ def _courtyard(tt, y, z, w, bi, bj) -> torch.Tensor:
 
 
 def _grass(tt, p, w, salt) -> torch.Tensor:
-    tone = fbm(p, w, 9.0, 6, salt)
+    tone = fbm(p, w, 9.0, 3, salt)
+    blades = fbm(p, w, 1.2, 3, salt + 2)
     dry = ((fbm(p, w, 25.0, 2, salt + 1) + 0.1) * 2).clamp(0.0, 1.0)
     base = mix(rgb((0.26, 0.42, 0.16), p).expand(p.shape[0], 3), rgb((0.45, 0.47, 0.24), p), dry)
-    return _shade(base, 1 + 0.35 * tone)
+    return _shade(base, 1 + 0.3 * tone + 0.25 * blades)
 
 
 def _park(tt, y, z, w, bi, bj) -> torch.Tensor:
@@ -416,11 +431,14 @@ def roof_albedo(tt: TextureTables, owner: torch.Tensor, ly: torch.Tensor, lz: to
     p = torch.stack([ly, lz], -1)
 
     def gravel(i):
-        return _shade(roof[i], 1 + 0.22 * fbm(p[i], w[i], 1.0, 5, tt.salt + 30))
+        return _shade(roof[i], 1 + 0.22 * fbm(p[i], w[i], 1.0, 5, tt.salt + 30) + patches(i, 4.1, 0.15))
 
     def membrane(i):
-        base = _shade(roof[i], 1 + 0.08 * fbm(p[i], w[i], 7.0, 4, tt.salt + 31))
-        return mix(base, _shade(roof[i], torch.full_like(w[i], 0.8)), pulses(ly[i] + hy[i], 1.5, 0.06, w[i]))
+        base = _shade(roof[i], 1 + 0.08 * fbm(p[i], w[i], 7.0, 4, tt.salt + 31) + patches(i, 3.3, 0.2))
+        return mix(base, _shade(roof[i], torch.full_like(w[i], 0.8)), pulses(ly[i] + hy[i], 1.5, 0.1, w[i]))
+
+    def patches(i, size, contrast):
+        return contrast * spots(ly[i] + 100.0, lz[i] + 100.0, w[i], size, 0.55, tt.salt + 34)
 
     def green(i):
         dry = ((fbm(p[i], w[i], 7.0, 2, tt.salt + 32) + 0.2) * 1.5).clamp(0.0, 1.0)
@@ -483,6 +501,13 @@ def bark_albedo(p: torch.Tensor, w: torch.Tensor, salt: int) -> torch.Tensor:
 def plain_albedo(colour: torch.Tensor, p: torch.Tensor, w: torch.Tensor, salt: int) -> torch.Tensor:
     """Props: their colour with a little grain, at DRB points ``p`` (N, 3)."""
     return _shade(colour, 1 + 0.1 * fbm(p, w, 0.8, 3, salt + 60))
+
+
+def foliage_normal(normal: torch.Tensor, p: torch.Tensor, w: torch.Tensor, salt: int) -> torch.Tensor:
+    """Crown normals (N, 3) bent by 3-D noise at DRB points ``p`` so leaf clumps shade unevenly."""
+    bend = torch.stack([fbm(p, w, 1.4, 2, salt + 80 + 13 * k) for k in range(3)], -1)
+    n = normal + 0.6 * bend
+    return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-6)
 
 
 def foliage_albedo(colour: torch.Tensor, p: torch.Tensor, up: torch.Tensor, w: torch.Tensor, salt: int) -> torch.Tensor:
