@@ -1,0 +1,173 @@
+"""Pose prediction for the next frame: constant velocity, refined by autopilot increments.
+
+Frames and units: poses are metric DRB c2w (3, 4) (camera x right, y up, z back); times are
+microseconds in the clock the frames are stamped in (the caller converts the autopilot's
+``time_boot_ms`` with its TIMESYNC offset before handing samples over).
+
+- *Constant velocity* (decoupled, as a multirotor flies): from the last two accepted
+  estimates ``(t1, T1)``, ``(t2, T2)``, the world-frame linear velocity
+  ``(p2 - p1) / (t2 - t1)`` and angular velocity ``log(R2 R1^T) / (t2 - t1)``, extrapolated
+  from ``T2``. With one estimate, or two further apart than ``max_gap_us``, the pose is held.
+- *Autopilot*, when its samples bracket (or lie within ``tolerance_us`` of) both ``t2`` and the
+  prediction time: ATTITUDE ``(roll, pitch, yaw)`` (body FRD -> NED) replaces the predicted
+  rotation *increment* ``R(t) R(t2)^T`` and LOCAL_POSITION_NED ``(x, y, z)`` the position
+  increment. Only increments are used, so a yaw offset or a drifting local origin of the
+  autopilot does not matter, nor do the camera-to-body extrinsics (a fixed mount has the
+  body's world-frame rotation increment); the lever arm's contribution to the position
+  increment is ignored. Samples are interpolated linearly (rotations geodesically).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..frames import R_NED_DRB_SOUTH_BACK
+from ..geometry import euler321_to_matrix, so3_exp, so3_log
+
+SOURCE_HOLD = "hold"
+SOURCE_VELOCITY = "constant_velocity"
+SOURCE_ATTITUDE = "autopilot_attitude"
+SOURCE_POSITION = "autopilot_local_position"
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Predicted metric DRB ``c2w`` (3, 4) at ``t_us`` and what it came from: ``rotation`` and
+    ``translation`` are each one of the ``SOURCE_*`` names."""
+
+    t_us: int
+    c2w: np.ndarray
+    rotation: str
+    translation: str
+
+
+def _exp(w: np.ndarray) -> np.ndarray:
+    return so3_exp(torch.from_numpy(np.asarray(w, dtype=np.float64))).numpy()
+
+
+def _log(r: np.ndarray) -> np.ndarray:
+    return so3_log(torch.from_numpy(np.asarray(r, dtype=np.float64))).numpy()
+
+
+def _check_time(t_us: int, where: str) -> int:
+    if isinstance(t_us, bool) or not isinstance(t_us, (int, np.integer)) or t_us < 0:
+        raise ValueError(f"{where}: expected a non-negative integer time in microseconds, got {t_us!r}")
+    return int(t_us)
+
+
+class _Samples:
+    """Time-ordered autopilot samples (rotations (3, 3) or positions (3,)); older-than-last
+    arrivals are dropped."""
+
+    def __init__(self, capacity: int, rotation: bool) -> None:
+        self.t: deque[int] = deque(maxlen=capacity)
+        self.v: deque[np.ndarray] = deque(maxlen=capacity)
+        self.rotation = rotation
+
+    def add(self, t_us: int, value: np.ndarray) -> None:
+        if self.t and t_us <= self.t[-1]:
+            return
+        self.t.append(t_us)
+        self.v.append(value)
+
+    def at(self, t_us: int, tolerance_us: int) -> np.ndarray | None:
+        """The interpolated sample at ``t_us``; the nearest end within ``tolerance_us`` outside
+        the buffered span; ``None`` beyond."""
+        if not self.t:
+            return None
+        ts = np.fromiter(self.t, dtype=np.int64, count=len(self.t))
+        if t_us <= ts[0]:
+            return self.v[0] if ts[0] - t_us <= tolerance_us else None
+        if t_us >= ts[-1]:
+            return self.v[-1] if t_us - ts[-1] <= tolerance_us else None
+        i = int(np.searchsorted(ts, t_us, side="right"))
+        s = (t_us - ts[i - 1]) / (ts[i] - ts[i - 1])
+        a, b = self.v[i - 1], self.v[i]
+        if self.rotation:
+            return a @ _exp(s * _log(a.T @ b))
+        return a + s * (b - a)
+
+
+class MotionModel:
+    """Predicts the camera pose at a frame's time (see the module docstring).
+
+    ``r_ned_drb`` (3, 3): DRB -> NED (:class:`~latitude_edge.frames.GeoReference`);
+    ``max_gap_us``: the largest spacing of two estimates a velocity is taken from;
+    ``tolerance_us``: how far outside its buffered span an autopilot sample still counts;
+    ``capacity``: autopilot samples kept per kind.
+    """
+
+    def __init__(self, r_ned_drb: np.ndarray = R_NED_DRB_SOUTH_BACK, max_gap_us: int = 1_000_000,
+                 tolerance_us: int = 50_000, capacity: int = 512) -> None:
+        r = np.asarray(r_ned_drb, dtype=np.float64)
+        if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6):
+            raise ValueError(f"r_ned_drb: expected a 3 x 3 rotation, got {r_ned_drb!r}")
+        self.r_ned_drb = r
+        self.max_gap_us = _check_time(max_gap_us, "max_gap_us")
+        self.tolerance_us = _check_time(tolerance_us, "tolerance_us")
+        self._estimates: deque[tuple[int, np.ndarray]] = deque(maxlen=2)
+        self._attitude = _Samples(capacity, rotation=True)
+        self._position = _Samples(capacity, rotation=False)
+
+    def reset(self) -> None:
+        """Forget the estimates (after a relocalisation); autopilot samples are kept."""
+        self._estimates.clear()
+
+    @property
+    def last(self) -> tuple[int, np.ndarray] | None:
+        """The latest accepted ``(t_us, c2w)``, or ``None``."""
+        return self._estimates[-1] if self._estimates else None
+
+    def add_estimate(self, t_us: int, c2w: np.ndarray) -> None:
+        """An accepted pose ``c2w`` (3, 4) metric DRB at ``t_us`` (strictly after the last one)."""
+        t = _check_time(t_us, "estimate t_us")
+        pose = np.asarray(c2w, dtype=np.float64)
+        if pose.shape != (3, 4) or not np.isfinite(pose).all():
+            raise ValueError(f"estimate c2w: expected a finite (3, 4) pose, got shape {pose.shape}")
+        if self._estimates and t <= self._estimates[-1][0]:
+            raise ValueError(f"estimate t_us: expected a time after {self._estimates[-1][0]}, got {t}")
+        self._estimates.append((t, pose.copy()))
+
+    def add_attitude(self, t_us: int, roll: float, pitch: float, yaw: float) -> None:
+        """MAVLink ATTITUDE at ``t_us``: body FRD -> NED 3-2-1 Euler angles, radians."""
+        rpy = np.array([roll, pitch, yaw], dtype=np.float64)
+        if not np.isfinite(rpy).all():
+            raise ValueError(f"attitude: expected finite roll, pitch, yaw, got {rpy.tolist()}")
+        self._attitude.add(_check_time(t_us, "attitude t_us"), euler321_to_matrix(torch.from_numpy(rpy)).numpy())
+
+    def add_local_position(self, t_us: int, x: float, y: float, z: float) -> None:
+        """MAVLink LOCAL_POSITION_NED at ``t_us``: north, east, down metres."""
+        ned = np.array([x, y, z], dtype=np.float64)
+        if not np.isfinite(ned).all():
+            raise ValueError(f"local position: expected finite x, y, z, got {ned.tolist()}")
+        self._position.add(_check_time(t_us, "local position t_us"), ned)
+
+    def predict(self, t_us: int) -> Prediction:
+        """The pose at ``t_us``; raises ``ValueError`` before the first estimate."""
+        t = _check_time(t_us, "prediction t_us")
+        if not self._estimates:
+            raise ValueError("motion model: no estimate yet (add_estimate after a global fix)")
+        t2, pose2 = self._estimates[-1]
+        r2, p2 = pose2[:, :3], pose2[:, 3]
+        rot, trans = r2, p2
+        rot_src = trans_src = SOURCE_HOLD
+        if len(self._estimates) == 2 and 0 < t2 - self._estimates[0][0] <= self.max_gap_us:
+            t1, pose1 = self._estimates[0]
+            s = (t - t2) / (t2 - t1)
+            rot = _exp(s * _log(r2 @ pose1[:, :3].T)) @ r2
+            trans = p2 + s * (p2 - pose1[:, 3])
+            rot_src = trans_src = SOURCE_VELOCITY
+        att_then, att_now = self._attitude.at(t2, self.tolerance_us), self._attitude.at(t, self.tolerance_us)
+        if att_then is not None and att_now is not None:
+            step_ned = att_now @ att_then.T
+            rot = self.r_ned_drb.T @ step_ned @ self.r_ned_drb @ r2
+            rot_src = SOURCE_ATTITUDE
+        pos_then, pos_now = self._position.at(t2, self.tolerance_us), self._position.at(t, self.tolerance_us)
+        if pos_then is not None and pos_now is not None:
+            trans = p2 + self.r_ned_drb.T @ (pos_now - pos_then)
+            trans_src = SOURCE_POSITION
+        return Prediction(t, np.concatenate([rot, trans[:, None]], 1), rot_src, trans_src)

@@ -1,0 +1,218 @@
+"""The per-frame tracking loop: predict -> align to the keyframe -> quality gate -> keyframe upkeep.
+
+The daemon calls :meth:`Tracker.start` after a global fix (prior + TDLF refinement) and then
+:meth:`Tracker.track` for every frame. A failed frame (``TrackResult.ok`` false, with the
+reasons) leaves the tracker's state untouched and returns no pose: the daemon counts failures,
+declares LOST after N of them and relocalises through the global TDLF; it also increments
+``reset_counter`` when a re-acquired fix jumps. Frames must be undistorted images of
+``camera`` (uint8 or float RGB); poses are metric DRB c2w (3, 4); times are microseconds.
+
+Quality gate (any failing check fails the frame):
+
+- ``too_few_points``: fewer valid finest-level points than ``min_points``;
+- ``residual``: RMS photometric residual above ``max_rms``;
+- ``inliers``: fraction of keyframe points within the Huber threshold below ``min_inlier_fraction``;
+- ``degenerate``: Jacobi-scaled condition number of the pose information above ``max_condition``;
+- ``uncertain``: largest pose standard deviation above ``max_sigma_m`` / ``max_sigma_deg``;
+- ``exposure``: gain ``a`` outside ``gain_range`` (a flat frame is explained by a -> 0);
+- ``prior``: the pose disagrees with the motion-model prediction by more than
+  ``gate_translation_m`` / ``gate_rotation_deg`` (a jump is a relocalisation, not tracking).
+
+After an accepted frame the keyframe is re-rendered at the new pose (the frame is the guide)
+when the pose left the keyframe by ``renew_translation_m`` / ``renew_rotation_deg``, the RMS
+residual grew past ``renew_rms_growth`` times the first one on this keyframe, or fewer than
+``renew_visible_fraction`` of its points stayed in view.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..camera import PinholeCamera
+from ..geometry import geodesic_angle
+from .aligner import AlignConfig, AlignResult, align
+from .covariance import camera_to_map, condition_number, marginal_information, pose_covariance, standard_deviations
+from .keyframe import Keyframe, KeyframeConfig
+from .motion_model import MotionModel, Prediction
+from .pyramid import Pyramid
+
+#: ``source(camera, c2w, guide) -> Keyframe``: render a keyframe at metric DRB ``c2w`` (3, 4)
+#: choosing its pixels on ``guide`` (the current frame's pyramid), e.g.
+#: ``functools.partial(render_keyframe, renderer, appearance=index, config=config.keyframe)``.
+#: Baseline RMS below this (intensity) counts as this for the growth test (exact renders give ~0).
+_RMS_FLOOR = 0.005
+
+KeyframeSource = Callable[[PinholeCamera, np.ndarray, Pyramid], Keyframe]
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Tracker settings (see the module docstring for the gate and renewal rules)."""
+
+    keyframe: KeyframeConfig = field(default_factory=KeyframeConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    renew_translation_m: float = 4.0
+    renew_rotation_deg: float = 5.0
+    renew_rms_growth: float = 1.5
+    renew_visible_fraction: float = 0.7
+    min_points: int = 100
+    max_rms: float = 0.1
+    min_inlier_fraction: float = 0.5
+    max_condition: float = 1e5
+    max_sigma_m: float = 1.0
+    max_sigma_deg: float = 1.0
+    gain_range: tuple[float, float] = (0.33, 3.0)
+    gate_translation_m: float = 5.0
+    gate_rotation_deg: float = 5.0
+
+    def __post_init__(self) -> None:
+        if len(self.align.iterations) != self.keyframe.levels:
+            raise ValueError(f"tracker.align.iterations: expected {self.keyframe.levels} entries (keyframe.levels), "
+                             f"got {len(self.align.iterations)}")
+        for name in ("renew_translation_m", "renew_rotation_deg", "renew_rms_growth", "max_rms", "max_condition",
+                     "max_sigma_m", "max_sigma_deg", "gate_translation_m", "gate_rotation_deg"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0):
+                raise ValueError(f"tracker.{name}: expected a positive number, got {v!r}")
+        for name in ("renew_visible_fraction", "min_inlier_fraction"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0 <= v <= 1):
+                raise ValueError(f"tracker.{name}: expected a fraction in [0, 1], got {v!r}")
+        if isinstance(self.min_points, bool) or not isinstance(self.min_points, int) or self.min_points < 1:
+            raise ValueError(f"tracker.min_points: expected a positive integer, got {self.min_points!r}")
+        lo, hi = self.gain_range
+        if not 0 < lo < 1 < hi:
+            raise ValueError(f"tracker.gain_range: expected (low, high) with 0 < low < 1 < high, got {self.gain_range!r}")
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """One frame's outcome.
+
+    ``ok`` and ``failures`` (gate names, empty when ok); ``c2w`` the accepted metric DRB pose
+    (3, 4), ``None`` on failure; ``candidate_c2w`` what the aligner found either way (for
+    logs only); ``prediction`` the motion-model prior; ``covariance_camera`` / ``covariance_map``
+    (6, 6) (:mod:`.covariance` conventions); ``alignment`` the aligner's statistics;
+    ``keyframe_renewed``; ``timings_s`` seconds per stage (``pyramid``, ``align``, ``keyframe``).
+    """
+
+    t_us: int
+    ok: bool
+    failures: tuple[str, ...]
+    c2w: np.ndarray | None
+    candidate_c2w: np.ndarray
+    prediction: Prediction
+    covariance_camera: np.ndarray
+    covariance_map: np.ndarray
+    alignment: AlignResult
+    keyframe_renewed: bool
+    timings_s: dict[str, float]
+
+
+def pose_difference(c2w_a: np.ndarray, c2w_b: np.ndarray) -> tuple[float, float]:
+    """Distance (metres) between the camera centres and rotation angle (degrees) between two
+    metric c2w (3, 4)."""
+    angle = geodesic_angle(torch.as_tensor(c2w_a[:, :3]), torch.as_tensor(c2w_b[:, :3]))
+    return float(np.linalg.norm(c2w_a[:, 3] - c2w_b[:, 3])), float(np.degrees(float(angle)))
+
+
+class Tracker:
+    """Tracks frames of ``camera`` against keyframes from ``source`` (see the module docstring).
+
+    ``motion`` predicts each frame's pose (default: constant velocity only); feed it autopilot
+    samples through its ``add_attitude`` / ``add_local_position`` as they arrive.
+    """
+
+    def __init__(self, camera: PinholeCamera, source: KeyframeSource, config: TrackerConfig = TrackerConfig(),
+                 motion: MotionModel | None = None) -> None:
+        self.camera, self.source, self.config = camera, source, config
+        self.motion = motion if motion is not None else MotionModel()
+        self.keyframe: Keyframe | None = None
+        self.exposure = (1.0, 0.0)
+        self._baseline_rms: float | None = None
+
+    @property
+    def active(self) -> bool:
+        """Whether :meth:`start` has given the tracker a keyframe."""
+        return self.keyframe is not None
+
+    def _pyramid(self, image: np.ndarray) -> Pyramid:
+        shape = np.shape(image)
+        if len(shape) < 2 or shape[:2] != (self.camera.height, self.camera.width):
+            raise ValueError(f"frame: expected a {self.camera.width}x{self.camera.height} image, got shape {shape}")
+        return Pyramid.build(image, self.config.keyframe.levels, "frame")
+
+    def _renew(self, c2w: np.ndarray, pyramid: Pyramid) -> None:
+        self.keyframe = self.source(self.camera, c2w, pyramid)
+        self._baseline_rms = None
+
+    def start(self, t_us: int, image: np.ndarray, c2w: np.ndarray, exposure: tuple[float, float] = (1.0, 0.0)) -> Keyframe:
+        """(Re)start from a global fix ``c2w`` (3, 4) metric DRB of ``image`` at ``t_us``: forget
+        the motion history, render a keyframe there. Returns the keyframe."""
+        pose = np.asarray(c2w, dtype=np.float64)
+        pyramid = self._pyramid(image)
+        self.motion.reset()
+        self.motion.add_estimate(t_us, pose)
+        self.exposure = (float(exposure[0]), float(exposure[1]))
+        self._renew(pose, pyramid)
+        return self.keyframe
+
+    def track(self, t_us: int, image: np.ndarray) -> TrackResult:
+        """Track one frame (see the module docstring); raises ``RuntimeError`` before :meth:`start`."""
+        if self.keyframe is None:
+            raise RuntimeError("tracker: call start() with a global fix before track()")
+        cfg = self.config
+        t0 = time.perf_counter()
+        prediction = self.motion.predict(t_us)
+        pyramid = self._pyramid(image)
+        t1 = time.perf_counter()
+        result = align(self.keyframe, pyramid, self.camera, prediction.c2w, self.exposure, cfg.align)
+        cov_cam = pose_covariance(result.hessian, result.residual_variance)
+        cov_map = camera_to_map(cov_cam, result.c2w)
+        t2 = time.perf_counter()
+        failures = self._gate(result, cov_cam, prediction)
+        renewed = False
+        if not failures:
+            self.motion.add_estimate(t_us, result.c2w)
+            self.exposure = result.exposure
+            if self._baseline_rms is None:
+                self._baseline_rms = result.rms
+            if self._needs_renewal(result):
+                self._renew(result.c2w, pyramid)
+                renewed = True
+        t3 = time.perf_counter()
+        return TrackResult(t_us, not failures, failures, None if failures else result.c2w, result.c2w, prediction,
+                           cov_cam, cov_map, result, renewed, {"pyramid": t1 - t0, "align": t2 - t1, "keyframe": t3 - t2})
+
+    def _gate(self, result: AlignResult, cov_cam: np.ndarray, prediction: Prediction) -> tuple[str, ...]:
+        cfg = self.config
+        failures = []
+        if result.points < cfg.min_points:
+            failures.append("too_few_points")
+        if not result.rms <= cfg.max_rms:
+            failures.append("residual")
+        if result.inlier_fraction < cfg.min_inlier_fraction:
+            failures.append("inliers")
+        if condition_number(marginal_information(result.hessian)) > cfg.max_condition:
+            failures.append("degenerate")
+        sigma_m, sigma_rad = standard_deviations(cov_cam)
+        if sigma_m > cfg.max_sigma_m or np.degrees(sigma_rad) > cfg.max_sigma_deg:
+            failures.append("uncertain")
+        if not cfg.gain_range[0] <= result.exposure[0] <= cfg.gain_range[1]:
+            failures.append("exposure")
+        moved_m, turned_deg = pose_difference(result.c2w, prediction.c2w)
+        if moved_m > cfg.gate_translation_m or turned_deg > cfg.gate_rotation_deg:
+            failures.append("prior")
+        return tuple(failures)
+
+    def _needs_renewal(self, result: AlignResult) -> bool:
+        cfg = self.config
+        moved_m, turned_deg = pose_difference(result.c2w, self.keyframe.c2w)
+        return (moved_m > cfg.renew_translation_m or turned_deg > cfg.renew_rotation_deg
+                or result.rms > cfg.renew_rms_growth * max(self._baseline_rms, _RMS_FLOOR)
+                or result.valid_fraction < cfg.renew_visible_fraction)

@@ -1,0 +1,116 @@
+"""Direct alignment on city RGB-D keyframes: motion recovery, exposure, covariance, FLOPs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from latitude_edge.tracking.aligner import AlignConfig, align
+from latitude_edge.tracking.covariance import pose_covariance
+from latitude_edge.tracking.flops import POINT_FLOPS, flops_per_frame, normal_equation_flops
+from latitude_edge.tracking.keyframe import KeyframeConfig, keyframe_from_rgbd
+from latitude_edge.tracking.pyramid import Pyramid
+from latitude_edge.tracking.tracker import pose_difference
+from tracking_fixtures import CAMERA, frame, pose
+
+
+@pytest.fixture(scope="module")
+def keyframe():
+    rgb, depth = frame(0)
+    return keyframe_from_rgbd(CAMERA, pose(0), rgb, depth)
+
+
+def _align(kf, image, **kwargs):
+    return align(kf, Pyramid.build(image, 3), CAMERA, pose(0), **kwargs)
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_recovers_small_motions_at_60_m(keyframe, k):
+    start_m, start_deg = pose_difference(pose(0), pose(k))
+    assert 0.8 * k < start_m < 1.0 * k and 1.2 * k < start_deg < 1.4 * k
+    result = _align(keyframe, frame(k)[0])
+    err_m, err_deg = pose_difference(result.c2w, pose(k))
+    # Exact depth; what is left comes from the aliased (unfiltered) geometric edges of the render.
+    assert err_m < 0.25 and err_deg < 0.25
+    assert result.converged and result.inlier_fraction > 0.7 and result.valid_fraction > 0.9
+
+
+def test_identical_frame_is_a_fixed_point(keyframe):
+    result = _align(keyframe, frame(0)[0])
+    err_m, err_deg = pose_difference(result.c2w, pose(0))
+    assert err_m < 1e-3 and err_deg < 1e-3 and result.rms < 1e-4
+    # Coarse points are block means, which project a hair off their block centres.
+    assert result.exposure == pytest.approx((1.0, 0.0), abs=2e-3)
+
+
+def test_exposure_change_is_absorbed(keyframe):
+    image = frame(1)[0]
+    plain = _align(keyframe, image)
+    darker = _align(keyframe, 0.75 * image + 0.1)
+    err_m, err_deg = pose_difference(darker.c2w, plain.c2w)
+    assert err_m < 0.05 and err_deg < 0.05
+    a, b = plain.exposure
+    assert darker.exposure == pytest.approx((0.75 * a, 0.75 * b + 0.1), abs=0.02)
+    # Without the exposure terms the same change spoils the photometric match.
+    fixed = _align(keyframe, 0.75 * image + 0.1, config=AlignConfig(estimate_exposure=False))
+    assert fixed.inlier_fraction < 0.7 * darker.inlier_fraction
+
+
+def _flattened(image: np.ndarray, contrast: float, seed: int) -> np.ndarray:
+    """``image`` with its contrast about 0.5 scaled by ``contrast`` plus 0.02 sensor noise (seeded)."""
+    out = 0.5 + contrast * (np.asarray(image, np.float64) - 0.5)
+    out = out + np.random.default_rng(seed).normal(0.0, 0.02, out.shape)
+    return np.clip(out, 0.0, 1.0).astype(np.float32)
+
+
+def _sigma(result) -> float:
+    """Root of the trace of the translational covariance (metres)."""
+    return float(np.sqrt(np.trace(pose_covariance(result.hessian, result.residual_variance)[:3, :3])))
+
+
+def test_covariance_grows_when_texture_is_removed():
+    # Keyframe and frame are two noisy exposures of one view, so the residuals are the sensor
+    # noise alone (model errors of the render would scale with the contrast too).
+    rgb, depth = frame(0)
+    sigmas = {}
+    for contrast in (1.0, 0.25):
+        kf = keyframe_from_rgbd(CAMERA, pose(0), _flattened(rgb, contrast, 1), depth, KeyframeConfig(min_score=0.0))
+        result = align(kf, Pyramid.build(_flattened(rgb, contrast, 2), 3), CAMERA, pose(0))
+        assert result.inlier_fraction > 0.8
+        sigmas[contrast] = _sigma(result)
+    # Same noise, a quarter of the gradients: about four times the standard deviation.
+    assert sigmas[0.25] > 2.5 * sigmas[1.0]
+
+
+def test_covariance_shrinks_with_more_pixels():
+    rgb, depth = frame(0)
+    image = Pyramid.build(frame(1)[0], 3)
+    sigmas = []
+    for patches in (16, 64, 256):
+        kf = keyframe_from_rgbd(CAMERA, pose(0), rgb, depth, KeyframeConfig(patches=patches))
+        sigmas.append(_sigma(align(kf, image, CAMERA, pose(1))))
+    assert sigmas[0] > 1.4 * sigmas[1] > 1.4 * 1.4 * sigmas[2]
+
+
+def test_align_rejects_bad_arguments(keyframe):
+    pyramid = Pyramid.build(frame(0)[0], 3)
+    with pytest.raises(ValueError, match="align.iterations"):
+        align(keyframe, pyramid, CAMERA, pose(0), config=AlignConfig(iterations=(3, 3)))
+    with pytest.raises(ValueError, match="frame pyramid"):
+        align(keyframe, Pyramid.build(frame(0)[0], 2), CAMERA, pose(0))
+    with pytest.raises(ValueError, match="c2w_init"):
+        align(keyframe, pyramid, CAMERA, np.eye(4))
+    with pytest.raises(ValueError, match="align.huber_delta"):
+        AlignConfig(huber_delta=0.0)
+
+
+def test_flops_per_frame_counts_points_iterations_and_pixels():
+    base = flops_per_frame((2000, 500, 125), (4, 6, 8), (480, 240))
+    per_point = sum(POINT_FLOPS.values()) + normal_equation_flops(8)
+    more = flops_per_frame((3000, 500, 125), (4, 6, 8), (480, 240))
+    assert more - base == pytest.approx(1000 * 5 * per_point)
+    assert flops_per_frame((2000, 500, 125), (4, 6, 8), (960, 480)) > base
+    assert flops_per_frame((2000, 500, 125), (4, 6, 8), parameters=6) < base
+    assert 1e6 < base < 1e8
+    with pytest.raises(ValueError, match="flops_per_frame"):
+        flops_per_frame((100, 10), (3,))
