@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-import torch
 
 from latitude_edge.nerf.renderer import MapRenderer
 from latitude_edge.refine import STOP_LOSS_PLATEAU, STOP_MAX_STEPS, STOP_POSE_CONVERGED, RefineConfig, method_config, pose_errors, refine_pose
-from test_refine_scene import DIR_BANDS, XYZ_BANDS, build_renderer, gt_pose, observation, perturbed, scene_camera
+from test_refine_scene import (DIR_BANDS, XYZ_BANDS, build_renderer, gt_pose, observation, one_thread,  # noqa: F401
+                               perturbed, scene_camera)
 
 # Small budget: 128 rays x (16 + 16) samples per step.
 FAST = RefineConfig(steps=60, rays_per_step=128, band_update_every=6, lr_decay_steps=15.0)
@@ -23,20 +23,12 @@ class SpyRenderer(MapRenderer):
     def render_pixels(self, camera, c2w_metric, uv, appearance, xyz_band_weights=None, dir_band_weights=None, cells=None):
         self.calls.append({"c2w": c2w_metric.detach().clone(), "xyz": xyz_band_weights, "dir": dir_band_weights,
                            "cells": cells, "frozen": not any(p.requires_grad for p in self.model.parameters()),
-                           "training": self.model.training})
+                           "training": self.model.training,
+                           "samples": (self.sampling.coarse_samples, self.sampling.fine_samples)})
         return super().render_pixels(camera, c2w_metric, uv, appearance, xyz_band_weights, dir_band_weights, cells)
 
     def step_calls(self) -> list[dict]:
         return [c for c in self.calls if c["xyz"] is not None]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """One torch thread: on the shared 2-core machine two threads were 13x slower under load."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +62,8 @@ def test_band_weights_seen_per_step_follow_eq_10(scene):
     for i, call in enumerate(steps):
         alpha = (i // 5) * 5 / 20  # iteration / total, updated every 5 steps
         for seen, bands in ((call["xyz"], XYZ_BANDS), (call["dir"], DIR_BANDS)):
-            expected = [1.0 if k <= (alpha + 0.4 * bands / bands) * bands + 1e-9 else 0.0 for k in range(bands)]
+            alpha0 = 0.4 * bands  # 40 % of L
+            expected = [1.0 if k <= (alpha + alpha0 / bands) * bands + 1e-9 else 0.0 for k in range(bands)]
             assert seen.tolist() == expected, (i, bands)
     assert res.history.xyz_bands_on[:5] == [3.0] * 5 and res.history.xyz_bands_on[-1] == 7.0
     assert res.history.dir_bands_on[0] == 1.0 and res.history.dir_bands_on[-1] == 2.0
@@ -202,3 +195,11 @@ def test_interest_regions_without_keypoints_fall_back_and_say_so(scene):
 def test_bad_inputs_are_rejected(scene, image, c2w, message):
     with pytest.raises(ValueError, match=message):
         refine_pose(image, scene_camera(), c2w, scene[0], FAST)
+
+
+def test_config_samples_override_the_maps_without_touching_it(scene):
+    renderer, image = scene
+    spy = SpyRenderer(renderer)
+    refine_pose(image, scene_camera(), START, spy, FAST.replace(steps=2, coarse_samples=8, fine_samples=0))
+    assert [c["samples"] for c in spy.calls] == [(8, 0)] * 4  # the subclass survived the override
+    assert (spy.sampling.coarse_samples, spy.sampling.fine_samples) == (16, 16)

@@ -16,6 +16,7 @@ Helpers are imported by the other ``test_refine_*`` modules.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from latitude_edge.camera import PinholeCamera
@@ -119,6 +120,16 @@ def observation(renderer: MapRenderer, appearance: int = 0) -> np.ndarray:
     """The query image: the map rendered at :func:`gt_pose` (float32 (H, W, 3) in [0, 1])."""
     rgb, _ = renderer.render_image(scene_camera(), gt_pose(), appearance)
     return rgb
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """One torch thread (autouse here and where imported): on the shared 2-core machine two
+    threads were 13x slower than one under load."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def test_scene_is_textured_and_opaque_at_the_expected_range():

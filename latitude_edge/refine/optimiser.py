@@ -12,6 +12,7 @@ schedule (the TDLF of eq. 9-10 by default). The baselines are configurations of 
 from __future__ import annotations
 
 import contextlib
+import copy
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import replace
@@ -148,13 +149,16 @@ def _check_inputs(image: np.ndarray, camera: PinholeCamera, c2w: np.ndarray) -> 
 
 
 def _with_samples(renderer: MapRenderer, config: RefineConfig) -> MapRenderer:
-    """``renderer`` with the config's samples per ray (the map's where ``None``)."""
+    """``renderer`` with the config's samples per ray (the map's where ``None``): a shallow copy
+    sharing the model, so any renderer subclass and its other settings are kept."""
     s = renderer.sampling
     coarse = config.coarse_samples or s.coarse_samples
     fine = s.fine_samples if config.fine_samples is None else config.fine_samples
     if (coarse, fine) == (s.coarse_samples, s.fine_samples):
         return renderer
-    return MapRenderer(renderer.model, renderer.normalisation, replace(s, coarse_samples=coarse, fine_samples=fine))
+    out = copy.copy(renderer)
+    out.sampling = replace(s, coarse_samples=coarse, fine_samples=fine)
+    return out
 
 
 def _band_counts(model: torch.nn.Module, cells: list[int]) -> tuple[int, int]:
