@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import ClassVar
 
 import numpy as np
 
@@ -159,7 +160,7 @@ class Tree:
     crown_half_height_m: float
     colour: RGB
 
-    TRUNK_HALF_M = 0.18
+    TRUNK_HALF_M: ClassVar[float] = 0.18  # trunks are square posts of this half width
 
     @property
     def height_m(self) -> float:

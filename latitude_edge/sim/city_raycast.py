@@ -229,6 +229,54 @@ def _cell_hits(pc: PackedCity, start, items, cells, rays, test_fn):
     return best, winner
 
 
+class _Walk:
+    """Rays stepping together through a grid of square cells (2-D DDA, Amanatides & Woo).
+
+    State is kept one row per quantity (floats: o (3), d (3), t_cur, t_end, tmax_y, tmax_z,
+    tdel_y, tdel_z; ints: ray index, iy, iz, step y, step z) and compacted with :meth:`keep`.
+    """
+
+    def __init__(self, o, d, inv, t_cur, t_end, ridx, origin: tuple[float, float], cell: float, ny: int, nz: int) -> None:
+        y0, z0 = origin
+        self.ny, self.nz = ny, nz
+        iy = ((o[1] + d[1] * t_cur - y0) / cell).floor().long().clamp(0, ny - 1)
+        iz = ((o[2] + d[2] * t_cur - z0) / cell).floor().long().clamp(0, nz - 1)
+        sy, sz = (d[1] >= 0).long() * 2 - 1, (d[2] >= 0).long() * 2 - 1
+        tmax_y = (y0 + (iy + (sy > 0).long()) * cell - o[1]) * inv[1]
+        tmax_z = (z0 + (iz + (sz > 0).long()) * cell - o[2]) * inv[2]
+        self.f = torch.cat([o, d, torch.stack([t_cur, t_end, tmax_y, tmax_z, cell * inv[1].abs(), cell * inv[2].abs()])])
+        self.i = torch.stack([ridx, iy, iz, sy, sz])
+
+    @property
+    def size(self) -> int:
+        return self.i.shape[1]
+
+    def segment(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(cell id, t_exit, lowest)`` (M,): the current cell, where the ray leaves it, and the
+        largest DRB x (lowest point) of the ray inside it."""
+        t_cur, t_end, tmax_y, tmax_z = self.f[6:10]
+        t_exit = torch.minimum(torch.minimum(tmax_y, tmax_z), t_end)
+        lowest = self.f[0] + torch.maximum(self.f[3] * t_cur, self.f[3] * t_exit)
+        return self.i[1] * self.nz + self.i[2], t_exit, lowest
+
+    def advance(self) -> torch.Tensor:
+        """Step every ray into its next cell; returns the rays (M,) bool that left the grid."""
+        tmax_y, tmax_z, tdel_y, tdel_z = self.f[8:12]
+        adv = (tmax_y < tmax_z).long()
+        self.f[6] = torch.minimum(tmax_y, tmax_z)
+        self.f[8] = tmax_y + adv * tdel_y
+        self.f[9] = tmax_z + (1 - adv) * tdel_z
+        self.i[1] += adv * self.i[3]
+        self.i[2] += (1 - adv) * self.i[4]
+        return (self.i[1] < 0) | (self.i[1] >= self.ny) | (self.i[2] < 0) | (self.i[2] >= self.nz)
+
+    def keep(self, done: torch.Tensor) -> None:
+        """Drop the rays where ``done`` (M,) is true."""
+        if bool(done.any()):
+            idx = torch.nonzero(~done).squeeze(1)
+            self.f, self.i = self.f.index_select(1, idx), self.i.index_select(1, idx)
+
+
 def cast(pc: PackedCity, o: torch.Tensor, d: torch.Tensor, t_max: torch.Tensor | None = None) -> Hits:
     """Nearest solid along rays ``o`` (N, 3), unit ``d`` (N, 3) within ``(0, t_max]`` (N,)."""
     n = o.shape[0]
@@ -247,25 +295,13 @@ def cast(pc: PackedCity, o: torch.Tensor, d: torch.Tensor, t_max: torch.Tensor |
         t_cur = torch.maximum(t_cur, torch.minimum(t1, t2))
         t_end = torch.minimum(t_end, torch.maximum(t1, t2))
     ridx = torch.nonzero(t_cur < t_end).squeeze(1)
-    o, d, inv, t_cur, t_end = o[:, ridx], d[:, ridx], inv[:, ridx], t_cur[ridx], t_end[ridx]
-    iy = ((o[1] + d[1] * t_cur - y0) / pc.cell).floor().long().clamp(0, pc.ny - 1)
-    iz = ((o[2] + d[2] * t_cur - z0) / pc.cell).floor().long().clamp(0, pc.nz - 1)
-    sy, sz = (d[1] >= 0).long() * 2 - 1, (d[2] >= 0).long() * 2 - 1
-    tmax_y = (y0 + (iy + (sy > 0).long()) * pc.cell - o[1]) * inv[1]
-    tmax_z = (z0 + (iz + (sz > 0).long()) * pc.cell - o[2]) * inv[2]
-    # Walk state, one row per quantity, compacted as rays finish: floats (o; d; t_cur, t_end,
-    # tmax_y, tmax_z, tdel_y, tdel_z) and ints (ray index, iy, iz, step y, step z).
-    fs = torch.cat([o, d, torch.stack([t_cur, t_end, tmax_y, tmax_z, pc.cell * inv[1].abs(), pc.cell * inv[2].abs()])])
-    ints = torch.stack([ridx, iy, iz, sy, sz])
-    while ints.shape[1]:
-        ridx, iy, iz, sy, sz = ints
-        t_cur, t_end, tmax_y, tmax_z, tdel_y, tdel_z = fs[6:]
-        t_exit = torch.minimum(torch.minimum(tmax_y, tmax_z), t_end)
-        cell = iy * pc.nz + iz
-        lowest = fs[0] + torch.maximum(fs[3] * t_cur, fs[3] * t_exit)  # largest x (lowest point) in the cell
+    walk = _Walk(o[:, ridx], d[:, ridx], inv[:, ridx], t_cur[ridx], t_end[ridx], ridx, pc.origin, pc.cell, pc.ny, pc.nz)
+    while walk.size:
+        cell, t_exit, lowest = walk.segment()
+        ridx = walk.i[0]
         sel = torch.nonzero(lowest >= -pc.cell_top.index_select(0, cell)).squeeze(1)
         if sel.numel():
-            rays, cells, g = fs[:6].index_select(1, sel), cell.index_select(0, sel), ridx.index_select(0, sel)
+            rays, cells, g = walk.f[:6].index_select(1, sel), cell.index_select(0, sel), ridx.index_select(0, sel)
             for start, items, fn, kind in ((pc.box_start, pc.box_items, _box_t, KIND_BOX),
                                            (pc.ell_start, pc.ell_items, ellipsoid_t, KIND_ELLIPSOID)):
                 t, item = _cell_hits(pc, start, items, cells, rays, fn)
@@ -275,17 +311,8 @@ def cast(pc: PackedCity, o: torch.Tensor, d: torch.Tensor, t_max: torch.Tensor |
                     best_t[gb] = t.index_select(0, better)
                     best_kind[gb] = kind
                     best_idx[gb] = item.index_select(0, better)
-        adv = (tmax_y < tmax_z).long()
-        fs[6] = torch.minimum(tmax_y, tmax_z)
-        fs[8] = tmax_y + adv * tdel_y
-        fs[9] = tmax_z + (1 - adv) * tdel_z
-        ints[1] += adv * sy
-        ints[2] += (1 - adv) * sz
-        out = (ints[1] < 0) | (ints[1] >= pc.ny) | (ints[2] < 0) | (ints[2] >= pc.nz)
-        done = (best_t.index_select(0, ridx) <= t_exit + _EPS_T) | (t_exit >= t_end) | out
-        keep = torch.nonzero(~done).squeeze(1)
-        if keep.numel() < done.numel():
-            fs, ints = fs.index_select(1, keep), ints.index_select(1, keep)
+        hit = best_t.index_select(0, ridx) <= t_exit + _EPS_T
+        walk.keep(hit | (t_exit >= walk.f[7]) | walk.advance())
     if t_max is not None:  # a cell's items may lie beyond t_max
         beyond = best_t > t_max
         best_t[beyond], best_kind[beyond] = torch.inf, KIND_NONE
