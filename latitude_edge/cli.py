@@ -10,6 +10,8 @@ COMMANDS: dict[str, str] = {
     "serve": "latitude_edge.commands.serve",
     "render": "latitude_edge.commands.render",
     "bench": "latitude_edge.commands.bench",
+    "demo": "latitude_edge.commands.demo",
+    "eval": "latitude_edge.commands.eval",
 }
 
 
