@@ -23,9 +23,11 @@ import torch
 
 from ..geometry import matrix_to_euler321
 
-#: Eigenvalues of an information matrix below this fraction of its largest count as zero
-#: (their variance is then this large, not infinite, so rotated covariances stay finite).
+#: Eigenvalues of an information matrix below this fraction of its largest, or below the
+#: absolute floor, count as that floor (a degenerate direction gets a huge but finite
+#: variance, so rotated covariances stay finite).
 _RELATIVE_FLOOR = 1e-15
+_ABSOLUTE_FLOOR = 1e-12
 
 
 def marginal_information(hessian: np.ndarray, pose_dims: int = 6) -> np.ndarray:
@@ -45,7 +47,7 @@ def covariance_from_information(information: np.ndarray, residual_variance: floa
     direction gets a huge but finite variance)."""
     info = 0.5 * (information + information.T)
     vals, vecs = np.linalg.eigh(info)
-    floor = max(float(vals.max(initial=0.0)), 1e-300) * _RELATIVE_FLOOR
+    floor = max(float(vals.max(initial=0.0)) * _RELATIVE_FLOOR, _ABSOLUTE_FLOOR)
     return (vecs / np.maximum(vals, floor)) @ vecs.T * float(residual_variance)
 
 

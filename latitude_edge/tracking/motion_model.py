@@ -10,11 +10,13 @@ microseconds in the clock the frames are stamped in (the caller converts the aut
   from ``T2``. With one estimate, or two further apart than ``max_gap_us``, the pose is held.
 - *Autopilot*, when its samples bracket (or lie within ``tolerance_us`` of) both ``t2`` and the
   prediction time: ATTITUDE ``(roll, pitch, yaw)`` (body FRD -> NED) replaces the predicted
-  rotation *increment* ``R(t) R(t2)^T`` and LOCAL_POSITION_NED ``(x, y, z)`` the position
-  increment. Only increments are used, so a yaw offset or a drifting local origin of the
-  autopilot does not matter, nor do the camera-to-body extrinsics (a fixed mount has the
-  body's world-frame rotation increment); the lever arm's contribution to the position
-  increment is ignored. Samples are interpolated linearly (rotations geodesically).
+  rotation by ``R2`` times the *body-frame* increment ``R_nb(t2)^T R_nb(t)`` carried to the
+  camera through the mount rotation ``r_body_camera``; LOCAL_POSITION_NED ``(x, y, z)``
+  replaces the position increment. Only increments are used, so the autopilot's local origin
+  does not matter, and neither does a constant error of its attitude (e.g. a compass yaw
+  offset) for the rotation; the position increment is rotated by such a yaw error (1 m of
+  motion under a 10 degree error: 0.17 m), and the lever arm between body and camera is
+  ignored. Samples are interpolated linearly (rotations geodesically).
 """
 
 from __future__ import annotations
@@ -51,6 +53,13 @@ def _exp(w: np.ndarray) -> np.ndarray:
 
 def _log(r: np.ndarray) -> np.ndarray:
     return so3_log(torch.from_numpy(np.asarray(r, dtype=np.float64))).numpy()
+
+
+def _rotation(r: np.ndarray, where: str) -> np.ndarray:
+    m = np.asarray(r, dtype=np.float64)
+    if m.shape != (3, 3) or not np.allclose(m @ m.T, np.eye(3), atol=1e-6) or np.linalg.det(m) < 0:
+        raise ValueError(f"{where}: expected a 3 x 3 rotation, got {r!r}")
+    return m
 
 
 def _check_time(t_us: int, where: str) -> int:
@@ -96,17 +105,16 @@ class MotionModel:
     """Predicts the camera pose at a frame's time (see the module docstring).
 
     ``r_ned_drb`` (3, 3): DRB -> NED (:class:`~latitude_edge.frames.GeoReference`);
-    ``max_gap_us``: the largest spacing of two estimates a velocity is taken from;
+    ``r_body_camera`` (3, 3): camera axes (x right, y up, z back) -> body FRD axes, the mount
+    rotation from the daemon's config, needed for attitude samples; ``max_gap_us``: the largest spacing of two estimates a velocity is taken from;
     ``tolerance_us``: how far outside its buffered span an autopilot sample still counts;
     ``capacity``: autopilot samples kept per kind.
     """
 
-    def __init__(self, r_ned_drb: np.ndarray = R_NED_DRB_SOUTH_BACK, max_gap_us: int = 1_000_000,
-                 tolerance_us: int = 50_000, capacity: int = 512) -> None:
-        r = np.asarray(r_ned_drb, dtype=np.float64)
-        if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6):
-            raise ValueError(f"r_ned_drb: expected a 3 x 3 rotation, got {r_ned_drb!r}")
-        self.r_ned_drb = r
+    def __init__(self, r_ned_drb: np.ndarray = R_NED_DRB_SOUTH_BACK, r_body_camera: np.ndarray | None = None,
+                 max_gap_us: int = 1_000_000, tolerance_us: int = 50_000, capacity: int = 512) -> None:
+        self.r_ned_drb = _rotation(r_ned_drb, "r_ned_drb")
+        self.r_body_camera = None if r_body_camera is None else _rotation(r_body_camera, "r_body_camera")
         self.max_gap_us = _check_time(max_gap_us, "max_gap_us")
         self.tolerance_us = _check_time(tolerance_us, "tolerance_us")
         self._estimates: deque[tuple[int, np.ndarray]] = deque(maxlen=2)
@@ -134,6 +142,8 @@ class MotionModel:
 
     def add_attitude(self, t_us: int, roll: float, pitch: float, yaw: float) -> None:
         """MAVLink ATTITUDE at ``t_us``: body FRD -> NED 3-2-1 Euler angles, radians."""
+        if self.r_body_camera is None:
+            raise ValueError("attitude: the motion model needs r_body_camera (the camera mount) to use attitude samples")
         rpy = np.array([roll, pitch, yaw], dtype=np.float64)
         if not np.isfinite(rpy).all():
             raise ValueError(f"attitude: expected finite roll, pitch, yaw, got {rpy.tolist()}")
@@ -163,8 +173,8 @@ class MotionModel:
             rot_src = trans_src = SOURCE_VELOCITY
         att_then, att_now = self._attitude.at(t2, self.tolerance_us), self._attitude.at(t, self.tolerance_us)
         if att_then is not None and att_now is not None:
-            step_ned = att_now @ att_then.T
-            rot = self.r_ned_drb.T @ step_ned @ self.r_ned_drb @ r2
+            c = self.r_body_camera
+            rot = r2 @ c.T @ att_then.T @ att_now @ c
             rot_src = SOURCE_ATTITUDE
         pos_then, pos_now = self._position.at(t2, self.tolerance_us), self._position.at(t, self.tolerance_us)
         if pos_then is not None and pos_now is not None:

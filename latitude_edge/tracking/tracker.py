@@ -61,7 +61,7 @@ class TrackerConfig:
     renew_rms_growth: float = 1.5
     renew_visible_fraction: float = 0.7
     min_points: int = 100
-    max_rms: float = 0.1
+    max_rms: float = 0.15
     min_inlier_fraction: float = 0.5
     max_condition: float = 1e5
     max_sigma_m: float = 1.0

@@ -1,0 +1,122 @@
+"""Motion model: constant-velocity prediction and autopilot attitude / position increments."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
+from latitude_edge.geometry import euler321_to_matrix, matrix_to_euler321, so3_exp
+from latitude_edge.tracking.motion_model import (SOURCE_ATTITUDE, SOURCE_HOLD, SOURCE_POSITION, SOURCE_VELOCITY,
+                                                 MotionModel)
+
+R0 = so3_exp(torch.tensor([0.3, -0.2, 1.1], dtype=torch.float64)).numpy()
+P0 = np.array([-60.0, 12.0, -30.0])
+V = np.array([0.2, 8.0, -3.0])  # m/s, DRB
+W = np.array([0.01, -0.02, 0.15])  # rad/s, world frame
+#: Camera-to-body rotation of the test mount (body FRD axes of camera axes); any fixed one.
+R_BODY_CAMERA = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
+
+
+def _exp(w) -> np.ndarray:
+    return so3_exp(torch.as_tensor(np.asarray(w, dtype=np.float64))).numpy()
+
+
+def constant_velocity(t_us: int) -> np.ndarray:
+    """A decoupled constant-velocity trajectory: p = P0 + V t, R = exp(W t) R0 (t seconds)."""
+    t = t_us * 1e-6
+    return np.concatenate([_exp(W * t) @ R0, (P0 + V * t)[:, None]], 1)
+
+
+def manoeuvre(t_us: int) -> np.ndarray:
+    """Accelerating, with a growing yaw rate: not constant velocity."""
+    t = t_us * 1e-6
+    rot = _exp(np.array([-0.4, 0.1, 0.0]) * t * t) @ R0
+    return np.concatenate([rot, (P0 + V * t + np.array([0.0, 3.0, 2.0]) * t * t)[:, None]], 1)
+
+
+def _ned_body(c2w: np.ndarray, yaw_offset: float = 0.0) -> tuple[float, float, float]:
+    """Autopilot ATTITUDE (roll, pitch, yaw) of the body carrying the camera at ``c2w``,
+    with the autopilot's yaw off by ``yaw_offset`` (a compass error, which the body-frame
+    increments do not see)."""
+    r_ned_body = R_NED_DRB_SOUTH_BACK @ c2w[:, :3] @ R_BODY_CAMERA.T
+    rpy = matrix_to_euler321(torch.from_numpy(r_ned_body)).numpy()
+    return float(rpy[0]), float(rpy[1]), float(rpy[2] + yaw_offset)
+
+
+def test_constant_velocity_is_predicted_exactly():
+    model = MotionModel()
+    model.add_estimate(1_000_000, constant_velocity(1_000_000))
+    model.add_estimate(1_100_000, constant_velocity(1_100_000))
+    for t in (1_150_000, 1_200_000, 1_433_000):
+        p = model.predict(t)
+        assert p.rotation == p.translation == SOURCE_VELOCITY
+        np.testing.assert_allclose(p.c2w, constant_velocity(t), atol=1e-9)
+
+
+def test_hold_without_a_velocity():
+    model = MotionModel(max_gap_us=200_000)
+    model.add_estimate(0, constant_velocity(0))
+    p = model.predict(100_000)
+    assert p.rotation == p.translation == SOURCE_HOLD
+    np.testing.assert_array_equal(p.c2w, constant_velocity(0))
+    model.add_estimate(500_000, constant_velocity(500_000))  # too far apart for a velocity
+    assert model.predict(600_000).translation == SOURCE_HOLD
+    model.reset()
+    with pytest.raises(ValueError, match="no estimate"):
+        model.predict(0)
+
+
+def test_autopilot_increments_replace_the_extrapolation():
+    model = MotionModel(r_body_camera=R_BODY_CAMERA, tolerance_us=20_000)
+    for t in range(0, 400_001, 20_000):  # 50 Hz ATTITUDE and LOCAL_POSITION_NED
+        c2w = manoeuvre(t)
+        model.add_attitude(t, *_ned_body(c2w, yaw_offset=0.3))
+        ned = R_NED_DRB_SOUTH_BACK @ c2w[:, 3] + np.array([100.0, -40.0, 7.0])  # another origin
+        model.add_local_position(t, *ned)
+    model.add_estimate(200_000, manoeuvre(200_000))
+    model.add_estimate(300_000, manoeuvre(300_000))
+    p = model.predict(400_000)
+    assert (p.rotation, p.translation) == (SOURCE_ATTITUDE, SOURCE_POSITION)
+    np.testing.assert_allclose(p.c2w, manoeuvre(400_000), atol=1e-9)
+    cv = MotionModel()
+    cv.add_estimate(200_000, manoeuvre(200_000))
+    cv.add_estimate(300_000, manoeuvre(300_000))
+    assert np.abs(cv.predict(400_000).c2w - manoeuvre(400_000)).max() > 0.01  # what fusion fixed
+
+
+def test_autopilot_samples_are_interpolated_and_must_cover_both_times():
+    model = MotionModel(r_body_camera=R_BODY_CAMERA, tolerance_us=10_000)
+    for t in (0, 100_000, 200_000):
+        model.add_attitude(t, *_ned_body(constant_velocity(t)))
+        model.add_local_position(t, *(R_NED_DRB_SOUTH_BACK @ constant_velocity(t)[:, 3]))
+    model.add_estimate(50_000, constant_velocity(50_000))
+    p = model.predict(150_000)  # both times between samples: interpolated increments
+    assert (p.rotation, p.translation) == (SOURCE_ATTITUDE, SOURCE_POSITION)
+    np.testing.assert_allclose(p.c2w, constant_velocity(150_000), atol=1e-9)
+    far = model.predict(260_000)  # beyond the last sample by more than the tolerance
+    assert (far.rotation, far.translation) == (SOURCE_HOLD, SOURCE_HOLD)
+
+
+def test_bad_input_is_rejected():
+    model = MotionModel()
+    model.add_estimate(100, constant_velocity(0))
+    with pytest.raises(ValueError, match="estimate t_us"):
+        model.add_estimate(100, constant_velocity(0))
+    with pytest.raises(ValueError, match="estimate c2w"):
+        model.add_estimate(200, np.eye(4))
+    with pytest.raises(ValueError, match="r_body_camera"):
+        model.add_attitude(0, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="attitude"):
+        MotionModel(r_body_camera=np.eye(3)).add_attitude(0, float("nan"), 0.0, 0.0)
+    with pytest.raises(ValueError, match="local position t_us"):
+        model.add_local_position(-1, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="r_ned_drb"):
+        MotionModel(r_ned_drb=np.ones((3, 3)))
+
+
+def test_euler_helper_matches_geometry():
+    # The test's ATTITUDE synthesis relies on the project's 3-2-1 convention round trip.
+    rpy = torch.tensor([0.1, -0.2, 2.5], dtype=torch.float64)
+    np.testing.assert_allclose(matrix_to_euler321(euler321_to_matrix(rpy)).numpy(), rpy.numpy(), atol=1e-12)

@@ -1,0 +1,90 @@
+"""The tracking loop on a city fly-by: accepted frames, keyframe renewal, failure flags."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from latitude_edge.tracking.keyframe import KeyframeConfig
+from latitude_edge.tracking.motion_model import SOURCE_HOLD, SOURCE_VELOCITY
+from latitude_edge.tracking.tracker import Tracker, TrackerConfig, pose_difference
+from tracking_fixtures import CAMERA, FRAME_US, frame, pose, ray_source
+
+CONFIG = TrackerConfig()
+
+
+def _tracker(config: TrackerConfig = CONFIG) -> Tracker:
+    tracker = Tracker(CAMERA, ray_source(config.keyframe), config)
+    tracker.start(0, frame(0)[0], pose(0))
+    return tracker
+
+
+def test_tracks_a_fly_by_and_renews_the_keyframe():
+    tracker = _tracker(replace(CONFIG, renew_translation_m=1.5))
+    first = tracker.track(FRAME_US, frame(1)[0])
+    assert first.ok and first.failures == ()
+    assert first.prediction.translation == SOURCE_HOLD
+    err_m, err_deg = pose_difference(first.c2w, pose(1))
+    assert err_m < 0.25 and err_deg < 0.25
+    assert not first.keyframe_renewed  # 0.9 m from the keyframe
+    second = tracker.track(2 * FRAME_US, frame(2)[0])
+    assert second.ok
+    assert second.prediction.translation == SOURCE_VELOCITY and second.prediction.rotation == SOURCE_VELOCITY
+    # Constant velocity from frame 1's estimate predicts frame 2 to within that estimate's error.
+    assert pose_difference(second.prediction.c2w, pose(2))[0] < 2 * err_m + 0.05
+    err_m, err_deg = pose_difference(second.c2w, pose(2))
+    assert err_m < 0.25 and err_deg < 0.25
+    assert second.keyframe_renewed and np.allclose(tracker.keyframe.c2w, second.c2w)
+    for cov in (second.covariance_camera, second.covariance_map):
+        assert np.allclose(cov, cov.T) and np.linalg.eigvalsh(cov).min() > 0
+    # The map-frame covariance is the camera-frame one rotated: same eigenvalues.
+    assert np.allclose(np.linalg.eigvalsh(second.covariance_map[:3, :3]), np.linalg.eigvalsh(second.covariance_camera[:3, :3]))
+    assert set(second.timings_s) == {"pyramid", "align", "keyframe"}
+
+
+def test_a_big_jump_is_a_failure_not_a_wrong_pose():
+    # A fix 25 m off: the frames do not match the keyframe rendered there.
+    wrong = pose(0).copy()
+    wrong[:, 3] += np.array([0.0, 25.0, 0.0])
+    tracker = Tracker(CAMERA, ray_source(), CONFIG)
+    tracker.start(0, frame(0)[0], wrong)
+    result = tracker.track(FRAME_US, frame(1)[0])
+    assert not result.ok and result.c2w is None and result.failures
+    assert tracker.motion.last[0] == 0  # nothing accepted
+
+
+def test_disagreement_with_the_prior_is_a_failure():
+    # The prediction (hold at frame 0) is 0.9 m and 1.3 degrees from frame 1: the aligner finds
+    # the true pose, which is further from the prior than a tight gate allows.
+    tracker = _tracker(replace(CONFIG, gate_translation_m=0.3, gate_rotation_deg=0.3))
+    result = tracker.track(FRAME_US, frame(1)[0])
+    assert not result.ok and result.failures == ("prior",)
+    assert pose_difference(result.candidate_c2w, pose(1))[0] < 0.25
+
+
+@pytest.mark.parametrize("kind", ["noise", "flat"])
+def test_garbage_frames_fail_and_leave_the_state_alone(kind):
+    tracker = _tracker()
+    rng = np.random.default_rng(0)
+    garbage = rng.random(frame(0)[0].shape).astype(np.float32) if kind == "noise" else np.full(frame(0)[0].shape, 0.4, np.float32)
+    keyframe = tracker.keyframe
+    result = tracker.track(FRAME_US, garbage)
+    assert not result.ok and result.c2w is None
+    expected = {"noise": {"inliers"}, "flat": {"degenerate", "exposure"}}[kind]
+    assert expected <= set(result.failures)
+    assert tracker.keyframe is keyframe and tracker.motion.last[0] == 0
+    assert tracker.track(2 * FRAME_US, frame(1)[0]).ok  # motion 0.9 m: still inside the gates
+
+
+def test_tracker_usage_errors():
+    tracker = Tracker(CAMERA, ray_source(), CONFIG)
+    with pytest.raises(RuntimeError, match="start"):
+        tracker.track(0, frame(0)[0])
+    with pytest.raises(ValueError, match="frame: expected a 192x96 image"):
+        tracker.start(0, np.zeros((10, 10, 3), np.float32), pose(0))
+    with pytest.raises(ValueError, match="tracker.align.iterations"):
+        TrackerConfig(keyframe=KeyframeConfig(levels=2))
+    with pytest.raises(ValueError, match="tracker.gain_range"):
+        TrackerConfig(gain_range=(1.5, 2.0))
