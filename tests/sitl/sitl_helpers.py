@@ -80,3 +80,36 @@ class VpeSender:
 
     def close(self) -> None:
         self._sock.close()
+
+
+class TruthLocaliser:
+    """TEST DOUBLE: returns the true camera pose of the frame's capture time, read from the
+    simulated vehicle (a side channel; it never looks at the image). It drives the link, state
+    machine and emulator in SITL tests without the demo assets; the real pipeline implements
+    the same protocol."""
+
+    def __init__(self, trajectory: Trajectory, clock: SimClock, cfg, noise_m: float = 0.02, seed: int = 0) -> None:
+        self._trajectory, self._clock, self._cfg = trajectory, clock, cfg
+        self._geo = cfg.geo_reference.to_geo_reference()
+        self._noise_m = noise_m  # like a real estimate, never bit-identical twice (rule 18)
+        self._rng = np.random.default_rng(seed)
+        self._tracking = False
+        self.resets = 0
+        self.seen_usec: list[int] = []
+
+    def process(self, frame, control):
+        from latitude_edge.daemon.localiser import FixKind, LocalisationResult
+        from latitude_edge.sim.camera_publisher import camera_c2w
+
+        self.seen_usec.append(frame.capture_usec)
+        s = self._trajectory.state(self._clock.sim_us(frame.capture_usec))
+        kind = FixKind.TRACK if self._tracking else FixKind.GLOBAL
+        self._tracking = True
+        cov = np.diag([0.3**2] * 3 + [0.02**2] * 3)
+        c2w = camera_c2w(s.position_ned_m, s.r_ned_body, self._cfg.mount, self._geo)
+        c2w[:, 3] += self._rng.normal(0.0, self._noise_m, 3)
+        return LocalisationResult(c2w, cov, 0.001, kind)
+
+    def reset(self) -> None:
+        self.resets += 1
+        self._tracking = False
