@@ -7,8 +7,11 @@ Lengths are metres; ``None`` for a map-dependent length means "derived from the 
 ``pose_scale_factor``" as each field says.
 
 Presets (:data:`PRESETS`): ``paper`` (LATITUDE as published: 500 steps x 2048 rays x 256+512
-samples, TDLF alpha0 = 40 % of L updated every 50 steps) and ``edge`` (a small budget for the
-two-core companion computer; see the field values and the report for timings).
+samples, TDLF alpha0 = 40 % of L updated every 50 steps) and ``edge`` (200 steps x 256 rays x
+32+32 samples, TDLF updated every 20 steps, lr decayed 0.8x per 60 steps, early stop on). On the
+shared two-core development machine under load, one edge step through a 4x128 cell took about
+0.34 s with one torch thread (two threads were 5-13x slower under load), so about a minute
+per 200-step refinement; expect several times less on an idle core.
 """
 
 from __future__ import annotations
