@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from latitude_edge.camera import PinholeCamera
-from latitude_edge.sim import City, Lighting, look_at, render_rays, render_rgbd
 from latitude_edge.sim import city_raycast as rc
-from latitude_edge.sim.city import Box, Building, FacadeKind, FacadeStyle, Material, RoofKind, RoofStyle
+from latitude_edge.sim.city import Box, Building, City, FacadeKind, FacadeStyle, Material, RoofKind, RoofStyle
+from latitude_edge.sim.city_renderer import look_at, render_rays, render_rgbd
+from latitude_edge.sim.lighting import Lighting
 
 CAM = PinholeCamera(96, 64, 80.0, 80.0, 48.0, 32.0)
 LIGHT = Lighting(sun_azimuth_deg=120.0, sun_elevation_deg=50.0)

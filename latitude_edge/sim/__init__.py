@@ -1,10 +1,10 @@
-"""The synthetic world: a procedural city, its lighting and its RGB-D renderer.
+"""The synthetic world, in the metric DRB map frame (x down, y right = east, z back = south).
 
-Everything is in the metric DRB map frame (x down, y right = east, z back = south), metres.
+Import from the modules (this package imports nothing itself, so that a light module such as
+the flight simulator does not pull in the renderer):
+
+- :mod:`.city`: ``City.generate(seed, preset)``, the procedural city (buildings, trees, props);
+- :mod:`.lighting`: ``Lighting`` (sun, exposure, white balance, shadows) and ``Lighting.sample``;
+- :mod:`.city_renderer`: ``render_rgbd``, ``render_rays``, ``render_top_view``, ``look_at``,
+  ``save_preview``; built on :mod:`.city_raycast` (grid ray caster) and :mod:`.city_textures`.
 """
-
-from .city import Box, Building, City, Tree
-from .city_renderer import look_at, render_rays, render_rgbd, render_top_view, save_preview
-from .lighting import Lighting
-
-__all__ = ["Box", "Building", "City", "Tree", "Lighting", "look_at", "render_rays", "render_rgbd", "render_top_view", "save_preview"]

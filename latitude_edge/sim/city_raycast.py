@@ -239,13 +239,13 @@ class _Walk:
     def __init__(self, o, d, inv, t_cur, t_end, ridx, origin: tuple[float, float], cell: float, ny: int, nz: int) -> None:
         y0, z0 = origin
         self.ny, self.nz = ny, nz
-        iy = ((o[1] + d[1] * t_cur - y0) / cell).floor().long().clamp(0, ny - 1)
-        iz = ((o[2] + d[2] * t_cur - z0) / cell).floor().long().clamp(0, nz - 1)
-        sy, sz = (d[1] >= 0).long() * 2 - 1, (d[2] >= 0).long() * 2 - 1
-        tmax_y = (y0 + (iy + (sy > 0).long()) * cell - o[1]) * inv[1]
-        tmax_z = (z0 + (iz + (sz > 0).long()) * cell - o[2]) * inv[2]
+        iy = ((o[1] + d[1] * t_cur - y0) / cell).floor().int().clamp(0, ny - 1)
+        iz = ((o[2] + d[2] * t_cur - z0) / cell).floor().int().clamp(0, nz - 1)
+        sy, sz = (d[1] >= 0).int() * 2 - 1, (d[2] >= 0).int() * 2 - 1
+        tmax_y = (y0 + (iy + (sy > 0).int()) * cell - o[1]) * inv[1]
+        tmax_z = (z0 + (iz + (sz > 0).int()) * cell - o[2]) * inv[2]
         self.f = torch.cat([o, d, torch.stack([t_cur, t_end, tmax_y, tmax_z, cell * inv[1].abs(), cell * inv[2].abs()])])
-        self.i = torch.stack([ridx, iy, iz, sy, sz])
+        self.i = torch.stack([ridx.int(), iy, iz, sy, sz])  # int32: twice as fast as int64 here
 
     @property
     def size(self) -> int:
@@ -262,12 +262,14 @@ class _Walk:
     def advance(self) -> torch.Tensor:
         """Step every ray into its next cell; returns the rays (M,) bool that left the grid."""
         tmax_y, tmax_z, tdel_y, tdel_z = self.f[8:12]
-        adv = (tmax_y < tmax_z).long()
+        step_y = tmax_y < tmax_z
         self.f[6] = torch.minimum(tmax_y, tmax_z)
-        self.f[8] = tmax_y + adv * tdel_y
-        self.f[9] = tmax_z + (1 - adv) * tdel_z
-        self.i[1] += adv * self.i[3]
-        self.i[2] += (1 - adv) * self.i[4]
+        adv = step_y.float()
+        self.f[8] += adv * tdel_y
+        self.f[9] += (1 - adv) * tdel_z
+        adv_i = step_y.int()
+        self.i[1] += adv_i * self.i[3]
+        self.i[2] += (1 - adv_i) * self.i[4]
         return (self.i[1] < 0) | (self.i[1] >= self.ny) | (self.i[2] < 0) | (self.i[2] >= self.nz)
 
     def keep(self, done: torch.Tensor) -> None:

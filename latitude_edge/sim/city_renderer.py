@@ -17,19 +17,20 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
 from latitude_edge.camera import PinholeCamera
 
 from . import city_textures as tex
 from .city import City, Material
-from .city_raycast import KIND_BOX, KIND_ELLIPSOID, PackedCity, box_slabs, cast, packed, per_city, render_threads
+from .city_raycast import KIND_BOX, KIND_ELLIPSOID, KIND_NONE, Hits, PackedCity, box_slabs, cast, packed, per_city, render_threads
 from .lighting import Lighting
 
 CHUNK_RAYS = 1 << 16
 _SHADOW_OFFSET_M = 0.02
 
 
-def _as_tensor(a) -> torch.Tensor:
+def _as_tensor(a: np.ndarray | torch.Tensor) -> torch.Tensor:
     return (a if isinstance(a, torch.Tensor) else torch.from_numpy(np.asarray(a))).to(torch.float32)
 
 
@@ -39,7 +40,8 @@ def _ground_t(o: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
     return torch.where((d[:, 0] > 1e-9) & (o[:, 0] < 0), t, torch.full_like(t, torch.inf))
 
 
-def _surfaces(city: City, pc: PackedCity, o, d, hits, depth, pixel_angle: float, footprint_m: float):
+def _surfaces(city: City, pc: PackedCity, o: torch.Tensor, d: torch.Tensor, hits: Hits, depth: torch.Tensor,
+              pixel_angle: float, footprint_m: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Albedo (N, 3) and unit normal (N, 3) of the surface each (non-sky) ray hits."""
     tt = per_city(city, tex.TextureTables.from_city)
     n = o.shape[0]
@@ -51,7 +53,7 @@ def _surfaces(city: City, pc: PackedCity, o, d, hits, depth, pixel_angle: float,
         w = footprint_m + pixel_angle * depth[idx]
         return (w / cos.abs().clamp_min(0.25)).clamp_min(tex.W_MIN_M)
 
-    g = torch.nonzero((hits.kind == 0) & torch.isfinite(depth)).squeeze(1)
+    g = torch.nonzero((hits.kind == KIND_NONE) & torch.isfinite(depth)).squeeze(1)
     if g.numel():
         albedo[g] = tex.ground_albedo(tt, p[g, 1], p[g, 2], width(g, d[g, 0]))
     e = torch.nonzero(hits.kind == KIND_ELLIPSOID).squeeze(1)
@@ -65,12 +67,13 @@ def _surfaces(city: City, pc: PackedCity, o, d, hits, depth, pixel_angle: float,
         albedo[e] = tex.foliage_albedo(pc.ell_colour[k], p[e], -nrm[:, 0], w, tt.salt)
     b = torch.nonzero(hits.kind == KIND_BOX).squeeze(1)
     if b.numel():
-        normal[b], albedo[b] = _box_surfaces(tt, pc, hits.index[b], o[b], d[b], p[b], depth[b], width, b)
+        normal[b], albedo[b] = _box_surfaces(tt, pc, hits.index[b], o[b], d[b], p[b], width, b)
     return albedo, normal
 
 
-def _box_surfaces(tt, pc: PackedCity, k, o, d, p, depth, width, rows):
-    """Normals and albedo of box hits (boxes ``k`` (M,), rays ``o, d``, points ``p``)."""
+def _box_surfaces(tt, pc: PackedCity, k, o, d, p, width, rows):
+    """Normals and albedo of box hits: boxes ``k`` (M,), rays ``o, d`` and points ``p`` (M, 3),
+    ``width(rows, cos)`` the texture filter width of those ``rows`` of the caller."""
     _, axis, e = box_slabs(pc, k, o.T.contiguous(), d.T.contiguous())
     cy, cz, hy, hz, cos, sin, xc, hx = pc.box_table[:, k]
     dy, dz = p[:, 1] - cy, p[:, 2] - cz
@@ -115,10 +118,14 @@ def _render_chunk(city: City, o, d, lighting: Lighting, pixel_angle: float, foot
     t_ground = _ground_t(o, d)
     hits = cast(pc, o, d, t_ground)
     depth = torch.where(torch.isfinite(hits.t), hits.t, t_ground)
-    rgb = lighting.sky(d)
-    solid = torch.nonzero(torch.isfinite(depth)).squeeze(1)
+    rgb = torch.empty_like(d)
+    finite = torch.isfinite(depth)
+    sky = torch.nonzero(~finite).squeeze(1)
+    if sky.numel():
+        rgb[sky] = lighting.sky(d[sky])
+    solid = torch.nonzero(finite).squeeze(1)
     if solid.numel():
-        sub = type(hits)(hits.t[solid], hits.kind[solid], hits.index[solid])
+        sub = Hits(hits.t[solid], hits.kind[solid], hits.index[solid])
         albedo, normal = _surfaces(city, pc, o[solid], d[solid], sub, depth[solid], pixel_angle, footprint_m)
         visible = None
         if lighting.shadows:
@@ -133,8 +140,8 @@ def _render_chunk(city: City, o, d, lighting: Lighting, pixel_angle: float, foot
     return rgb, depth
 
 
-def render_rays(city: City, origins, dirs, lighting: Lighting, pixel_angle_rad: float = 0.0,
-                footprint_m: float = 0.0):
+def render_rays(city: City, origins: np.ndarray | torch.Tensor, dirs: np.ndarray | torch.Tensor, lighting: Lighting,
+                pixel_angle_rad: float = 0.0, footprint_m: float = 0.0) -> tuple:
     """Colour and depth of rays ``origins`` (N, 3), ``dirs`` (N, 3) (normalised here) in metric DRB.
 
     Texture filter width on a surface at distance t: ``footprint_m + pixel_angle_rad * t``
@@ -172,7 +179,8 @@ def ray_depth(city: City, origins: torch.Tensor, dirs: torch.Tensor) -> torch.Te
     return torch.cat(out) if out else torch.zeros(0)
 
 
-def render_rgbd(city: City, camera: PinholeCamera, c2w, lighting: Lighting, supersample: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def render_rgbd(city: City, camera: PinholeCamera, c2w: np.ndarray | torch.Tensor, lighting: Lighting,
+                supersample: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Render the (undistorted) image of ``camera`` at metric DRB pose ``c2w`` (3, 4).
 
     ``supersample`` s > 1 averages an s x s grid of sub-pixel rays per pixel (the rays of
@@ -216,7 +224,7 @@ def render_top_view(city: City, resolution_m: float) -> np.ndarray:
     return rgb.reshape(n, n, 3).numpy()
 
 
-def look_at(eye, target, up=(-1.0, 0.0, 0.0)) -> np.ndarray:
+def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike = (-1.0, 0.0, 0.0)) -> np.ndarray:
     """c2w (3, 4) float64 of a camera at ``eye`` looking at ``target`` (metric DRB), image up
     as close to ``up`` as possible (default: altitude up; for a nadir view pass e.g. north
     ``(0, 0, -1)``)."""
