@@ -106,6 +106,9 @@ def test_normalisation_puts_every_entry_in_unit_box():
     assert np.abs(normalised).max() <= 1.0
     assert np.abs(normalised[:, :, 3]).max() > 0.9  # tight, not arbitrarily large
     assert np.array_equal(norm.origin_drb, norm.origin_drb.astype(np.float32).astype(np.float64))
+    far = normalisation_for_poses(poses, ray_reach_m=1000.0)  # long rays must fit upstream's far = 2
+    assert far.pose_scale_factor == pytest.approx(1.05 * 500.0) and np.array_equal(far.origin_drb, norm.origin_drb)
+    assert normalisation_for_poses(poses, ray_reach_m=1.0).pose_scale_factor == norm.pose_scale_factor
 
 
 def test_appearance_index_is_position_in_sorted_train_val_union(tmp_path):

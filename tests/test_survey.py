@@ -14,8 +14,8 @@ from latitude_edge.sim.city import City
 from latitude_edge.sim.lighting import Lighting
 from latitude_export.cli import main
 from latitude_export.commands.synth import SYNTH_GEO_REFERENCE, synthesise
-from latitude_export.dataset_writer import normalisation_for_poses
-from latitude_export.survey import CLEARANCE_M, PRESETS, camera_rotation, plan_survey, plan_test_flight
+from latitude_export.dataset_writer import UPSTREAM_FAR, normalisation_for_poses
+from latitude_export.survey import CLEARANCE_M, PRESETS, Shot, camera_rotation, ground_reach_m, plan_survey, plan_test_flight
 
 
 @pytest.fixture(scope="module")
@@ -45,6 +45,15 @@ def test_camera_rotation_axes():
     assert np.allclose(-r[:, 2], [math.cos(math.radians(30)), math.sin(math.radians(30)), 0])
     assert r[0, 1] < 0  # image up points upward
     assert np.allclose(r.T @ r, np.eye(3)) and np.isclose(np.linalg.det(r), 1)
+
+
+def test_ground_reach_of_a_nadir_camera():
+    preset = PRESETS["small"]
+    cam = preset.camera()
+    c2w = np.concatenate([camera_rotation(0.3, 0.0), [[-50.0], [1.0], [2.0]]], axis=1)
+    shot = Shot("000000", "train", c2w, Lighting(), 0.0, "x.png")
+    corner = np.array([cam.cx / cam.fx, cam.cy / cam.fy, 1.0])
+    assert ground_reach_m([shot], cam) == pytest.approx(50.0 * np.linalg.norm(corner))
 
 
 def test_default_survey_size_altitudes_and_views(default_city):
@@ -144,6 +153,7 @@ def test_synth_survey_loads_with_reader(small_synth, small_city):
         assert rgb.std() > 0.02  # not a blank frame
         assert Lighting.from_dict(r.lighting).shadows is False
         assert np.abs(r.c2w_normalised).max() <= 1.0
+        assert depth[np.isfinite(depth)].max() <= UPSTREAM_FAR * survey.normalisation.pose_scale_factor
         # depth is the distance along each pixel's ray: the hit points lie on the city's surfaces
         c2w = torch.tensor(r.c2w_metric)
         o, d = r.camera.rays(c2w)

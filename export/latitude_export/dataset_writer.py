@@ -29,18 +29,23 @@ from latitude_edge.frames import Normalisation
 #: ``pose_scale_factor`` = this times the largest camera offset from the box centre, so that
 #: every normalised c2w entry lies in [-1, 1] with some room (upstream's converter asserts it).
 SCALE_MARGIN = 1.05
+#: Upstream's default ray length without a background model (``far``, normalised units).
+UPSTREAM_FAR = 2.0
 
 
-def normalisation_for_poses(c2w_metric: np.ndarray) -> Normalisation:
+def normalisation_for_poses(c2w_metric: np.ndarray, ray_reach_m: float = 0.0) -> Normalisation:
     """Upstream-style ``coordinates.pt`` for metric c2w (N, 3, 4): origin = centre of the camera
-    positions' bounding box (rounded to float32, as stored), scale = ``SCALE_MARGIN`` x the
-    largest per-axis offset from it (at least 1 m)."""
+    positions' bounding box (rounded to float32, as stored); scale = ``SCALE_MARGIN`` x the
+    largest of: the largest per-axis camera offset from it, ``ray_reach_m / UPSTREAM_FAR`` (so
+    that rays reaching ``ray_reach_m`` metres fit in upstream's ``far``) and 1 m."""
     t = np.asarray(c2w_metric, dtype=np.float64)[..., :3, 3].reshape(-1, 3)
     if t.shape[0] == 0 or not np.all(np.isfinite(t)):
         raise ValueError("normalisation_for_poses: expected at least one finite (3, 4) pose")
+    if not (np.isfinite(ray_reach_m) and ray_reach_m >= 0):
+        raise ValueError(f"normalisation_for_poses: ray_reach_m must be finite and >= 0, got {ray_reach_m}")
     origin = ((t.min(0) + t.max(0)) / 2).astype(np.float32).astype(np.float64)
-    reach = float(np.abs(t - origin).max())
-    return Normalisation(origin, SCALE_MARGIN * max(reach, 1.0))
+    offset = float(np.abs(t - origin).max())
+    return Normalisation(origin, SCALE_MARGIN * max(offset, ray_reach_m / UPSTREAM_FAR, 1.0))
 
 
 class DatasetWriter:

@@ -175,6 +175,21 @@ def plan_test_flight(city: City, preset: FlightPreset, seed: int) -> list[Shot]:
     return _lifted(city, shots)
 
 
+def ground_reach_m(shots: list[Shot], camera: PinholeCamera) -> float:
+    """Longest distance (metres) from a camera to the ground plane x = 0 along any of its image
+    corner rays (an upper bound of every pixel's depth below the horizon: structures only
+    shorten rays); rays at or above the horizon are ignored."""
+    corners = torch.tensor([[0.0, 0.0], [camera.width, 0.0], [0.0, camera.height], [camera.width, camera.height]],
+                           dtype=torch.float64)
+    reach = 0.0
+    for s in shots:
+        o, d = camera.rays(torch.tensor(s.c2w), corners)
+        down = d[:, 0] > 1e-3
+        if down.any():
+            reach = max(reach, float((-o[down, 0] / d[down, 0]).max()))
+    return reach
+
+
 def _lawnmower(extent_m: float, tracks: list[tuple[float, float]], lines: int, shots: int):
     """Yield ``(altitude, line, shot, (y, z), travel heading)`` for serpentine lines.
 

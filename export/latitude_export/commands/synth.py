@@ -30,7 +30,7 @@ from latitude_edge.sim.city import City
 from latitude_edge.sim.city_renderer import render_rgbd
 
 from ..dataset_writer import DatasetWriter, normalisation_for_poses
-from ..survey import PRESETS, Shot, altitude_range_m, plan_survey, plan_test_flight
+from ..survey import PRESETS, Shot, altitude_range_m, ground_reach_m, plan_survey, plan_test_flight
 
 HELP = "Render a survey (or a test flight) of the synthetic city into a Mega-NeRF dataset."
 
@@ -103,7 +103,7 @@ def synthesise(seed: int, preset: str, out: Path, kind: str = "survey", like: Pa
             raise UserError("--kind test-flight needs --like SURVEY_DIR (the survey whose normalisation it shares)")
         normalisation = _survey_normalisation(Path(like), seed, preset)
     else:
-        normalisation = normalisation_for_poses(np.stack([s.c2w for s in shots]))
+        normalisation = normalisation_for_poses(np.stack([s.c2w for s in shots]), ground_reach_m(shots, flight.camera()))
     side = SideInfo(kind=kind, geo_reference=SYNTH_GEO_REFERENCE, city_seed=seed, city_preset=preset,
                     ray_altitude_range_m=altitude_range_m(city.max_height_m), has_depth=True)
     try:
