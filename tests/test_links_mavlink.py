@@ -124,6 +124,30 @@ def test_rate_and_order_are_enforced() -> None:
         ap.close()
 
 
+def test_rate_limit_passes_a_jittery_camera_at_the_limit_and_thins_a_faster_one() -> None:
+    ap = FakeAutopilot()
+    link = _link(f"udpout:127.0.0.1:{ap.port}", max_rate_hz=10.0)
+    link.start()
+    rng = np.random.default_rng(0)
+    try:
+        assert _wait(lambda: link.snapshot()["connected"])
+        t = now_us()
+        at_limit = []
+        for i in range(20):  # 10 Hz stamps with +-5 ms jitter: all pass
+            at_limit.append(link.send_pose(_pose(t + i * 100_000 + int(rng.integers(-5000, 5000)), i)))
+            time.sleep(0.021)
+        assert at_limit.count("sent") == 20
+        t += 3_000_000
+        faster = []
+        for i in range(20):  # 20 Hz stamps: after the 2-deep burst, every other one
+            faster.append(link.send_pose(_pose(t + i * 50_000, i)))
+            time.sleep(0.021)
+        assert faster.count("sent") == 11, faster
+    finally:
+        link.close()
+        ap.close()
+
+
 def test_heartbeat_stops_while_the_pipeline_is_stalled() -> None:
     ap, alive = FakeAutopilot(), Alive()
     link = _link(f"udpout:127.0.0.1:{ap.port}", alive)
@@ -230,6 +254,7 @@ def test_udpin_answers_the_peer_it_heard() -> None:
     peer.bind(("127.0.0.1", 0))
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     try:
+        assert _wait(lambda: link.snapshot()["connected"])  # bound
         assert link.send_pose(_pose(now_us())) == "no_link"  # nobody heard yet
         peer.sendto(mav.heartbeat_encode(2, 3, 0, 0, 4).pack(mav), ("127.0.0.1", port))
         assert _wait(lambda: link.snapshot()["autopilot_heartbeat_age_s"] is not None)

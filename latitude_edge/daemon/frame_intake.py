@@ -33,6 +33,8 @@ from .image_decode import ImageError, decode_compressed, decode_raw
 from .localiser import Frame
 
 _MAP_CACHE = 4
+#: Every reason a frame can be rejected for, cheapest check first.
+REASONS = ("oversize", "malformed", "no_attachment", "bad_intrinsics", "wrong_size", "stale", "future", "out_of_order", "decode_error")
 _RAW_NAMES = {frame_codec.FrameEncoding.RGB8: "rgb8", frame_codec.FrameEncoding.BGR8: "bgr8", frame_codec.FrameEncoding.MONO8: "mono8"}
 
 

@@ -38,6 +38,8 @@ class PoseStamp:
 
 
 PASS = Verdict(True)
+#: The gate's failure reasons, in the order they are checked.
+REASONS = ("nonfinite", "bounds", "residual", "prior", "motion")
 
 
 def motion_bound(gate: GateSection, dt_s: float) -> tuple[float, float]:

@@ -30,11 +30,17 @@ from ..links.mavlink_out import MavlinkLink, VisionPose, covariance_to_urt
 from ..links.zenoh_io import ZenohLinks
 from .autopilot_pose import body_pose, floor_covariance
 from .eventlog import EventLog
+from . import frame_intake, quality
 from .frame_intake import FrameIntake, FrameRejected
 from .localiser import Frame, LocalisationResult, Localiser, ProcessControl, Watchdog
-from .state import State, Tracker
+from .state import NO_RESULT, State, Tracker
 
 _TAKE_TIMEOUT_S = 0.05
+#: Every counter of the status document (all present from the start, zero until they happen).
+COUNTERS = ("frames_received", "frames_accepted", *(f"rejected_{r}" for r in frame_intake.REASONS),
+            "localiser_no_result", "localiser_errors", "tile_errors",
+            *(f"gate_rejected_{r}" for r in (*quality.REASONS, NO_RESULT.reason)),
+            "poses_accepted", "poses_sent", "poses_too_late", "lost_events")
 # MAV_STATE for the heartbeat: STANDBY while acquiring, ACTIVE while tracking, CRITICAL when lost.
 _MAV_STATE = {State.ACQUIRING: 3, State.TRACKING: 4, State.LOST: 5}
 
@@ -61,7 +67,7 @@ class Daemon:
         self._tracker = Tracker(cfg.gate)
         self._intake = FrameIntake(cfg.frames, cfg.camera, self._clock)
         self._tile_errors = _tile_errors()
-        self._counters: Counter[str] = Counter()
+        self._counters: Counter[str] = Counter(dict.fromkeys(COUNTERS, 0))
         self._lock = threading.Lock()
         self._last_pose: dict[str, Any] | None = None
         self._timing_ms: dict[str, float] = {}

@@ -7,8 +7,10 @@ What goes out, and the rules it keeps (``docs/daemon.md``; the autopilot notes' 
   is also set before pymavlink is imported, for anyone in the process who uses ``mavutil``.
 - Ids: ``source_system`` (the autopilot's sysid) / ``source_component`` (197 by default).
 - VISION_POSITION_ESTIMATE (:meth:`MavlinkLink.send_pose`): only what the daemon hands over
-  (nothing while not localised), ``usec`` strictly increasing, at most ``max_rate_hz``
-  (<= 50 Hz) both in ``usec`` and in send time; refused while the link is down.
+  (nothing while not localised), ``usec`` strictly increasing, never closer than 20 ms
+  (EKF3 fuses at most 50 Hz) in ``usec`` or in send time, and on average at most
+  ``max_rate_hz``: a token bucket on the stamps (2 poses deep) lets a camera running at
+  exactly that rate through despite jitter, and thins a faster one. Refused while the link is down.
 - HEARTBEAT at 1 Hz, ``MAV_TYPE_ONBOARD_CONTROLLER`` / ``MAV_AUTOPILOT_INVALID``, sent from the
   I/O thread only while ``pipeline_alive()`` says the pipeline makes progress.
 - SET_GPS_GLOBAL_ORIGIN from the map geo-reference once the autopilot is heard, repeated every
@@ -53,6 +55,8 @@ _ORIGIN_PERIOD_S = 2.0
 _ORIGIN_TRIES = 5
 _SELECT_S = 0.05
 _MAX_BACKOFF_S = 2.0
+_MIN_GAP_US = 20_000  # EKF3 drops ExtNav samples closer than 20 ms
+_RATE_BURST = 2.0
 
 
 def covariance_to_urt(cov: np.ndarray | None) -> tuple[float, ...]:
@@ -111,7 +115,7 @@ class MavlinkLink:
         self._pipeline_alive = pipeline_alive
         self._system_status = system_status
         self._events = events
-        self._min_interval_us = math.ceil(1e6 / cfg.max_rate_hz)
+        self._rate_credit = _RATE_BURST
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._transport: Transport | None = None
@@ -155,9 +159,11 @@ class MavlinkLink:
         """Send one pose; returns ``"sent"`` or why it was dropped (``not_monotonic``, ``rate``, ``no_link``)."""
         now = time.monotonic()
         with self._lock:
+            elapsed_us = pose.usec - self._last_pose_usec
+            credit = min(self._rate_credit + elapsed_us * 1e-6 * self._cfg.max_rate_hz, _RATE_BURST)
             if pose.usec <= self._last_pose_usec:
                 reason = "not_monotonic"
-            elif pose.usec - self._last_pose_usec < self._min_interval_us or now - self._last_pose_mono < self._min_interval_us * 1e-6:
+            elif elapsed_us < _MIN_GAP_US or now - self._last_pose_mono < _MIN_GAP_US * 1e-6 or credit < 1.0:
                 reason = "rate"
             else:
                 msg = self._mav.vision_position_estimate_encode(pose.usec, *pose.position_ned_m, *pose.rpy_rad,
@@ -166,6 +172,7 @@ class MavlinkLink:
             if reason == "sent":
                 self._last_pose_usec = pose.usec
                 self._last_pose_mono = now
+                self._rate_credit = credit - 1.0
                 self.sent["VISION_POSITION_ESTIMATE"] += 1
             else:
                 self.dropped[reason] += 1
