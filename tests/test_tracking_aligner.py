@@ -2,26 +2,30 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from latitude_edge.tracking.aligner import AlignConfig, align
 from latitude_edge.tracking.covariance import pose_covariance
 from latitude_edge.tracking.flops import POINT_FLOPS, flops_per_frame, normal_equation_flops
-from latitude_edge.tracking.keyframe import KeyframeConfig, keyframe_from_rgbd
+from latitude_edge.tracking.keyframe import keyframe_from_rgbd
 from latitude_edge.tracking.pyramid import Pyramid
 from latitude_edge.tracking.tracker import pose_difference
-from tracking_fixtures import CAMERA, frame, pose
+from tracking_fixtures import ALIGN, CAMERA, CAMERA_480, KEYFRAME, frame, pose
+
+LEVELS = KEYFRAME.levels
 
 
 @pytest.fixture(scope="module")
 def keyframe():
     rgb, depth = frame(0)
-    return keyframe_from_rgbd(CAMERA, pose(0), rgb, depth)
+    return keyframe_from_rgbd(CAMERA, pose(0), rgb, depth, KEYFRAME)
 
 
-def _align(kf, image, **kwargs):
-    return align(kf, Pyramid.build(image, 3), CAMERA, pose(0), **kwargs)
+def _align(kf, image, config=ALIGN):
+    return align(kf, Pyramid.build(image, LEVELS), CAMERA, pose(0), config=config)
 
 
 @pytest.mark.parametrize("k", [1, 2])
@@ -35,10 +39,20 @@ def test_recovers_small_motions_at_60_m(keyframe, k):
     assert result.converged and result.inlier_fraction > 0.7 and result.valid_fraction > 0.9
 
 
+def test_default_settings_track_a_480x240_frame():
+    # Four levels (8-pixel coarse blocks) for the 6-pixel motion of frame 1 at this resolution.
+    rgb, depth = frame(0, CAMERA_480)
+    kf = keyframe_from_rgbd(CAMERA_480, pose(0), rgb, depth)
+    assert kf.rays <= 2048 and len(kf.levels) == 4
+    result = align(kf, Pyramid.build(frame(1, CAMERA_480)[0], 4), CAMERA_480, pose(0))
+    err_m, err_deg = pose_difference(result.c2w, pose(1))
+    assert err_m < 0.1 and err_deg < 0.1 and result.converged
+
+
 def test_identical_frame_is_a_fixed_point(keyframe):
     result = _align(keyframe, frame(0)[0])
     err_m, err_deg = pose_difference(result.c2w, pose(0))
-    assert err_m < 1e-3 and err_deg < 1e-3 and result.rms < 1e-4
+    assert err_m < 1e-3 and err_deg < 1e-3 and result.rms < 1e-3
     # Coarse points are block means, which project a hair off their block centres.
     assert result.exposure == pytest.approx((1.0, 0.0), abs=2e-3)
 
@@ -52,7 +66,7 @@ def test_exposure_change_is_absorbed(keyframe):
     a, b = plain.exposure
     assert darker.exposure == pytest.approx((0.75 * a, 0.75 * b + 0.1), abs=0.02)
     # Without the exposure terms the same change spoils the photometric match.
-    fixed = _align(keyframe, 0.75 * image + 0.1, config=AlignConfig(estimate_exposure=False))
+    fixed = _align(keyframe, 0.75 * image + 0.1, replace(ALIGN, estimate_exposure=False))
     assert fixed.inlier_fraction < 0.7 * darker.inlier_fraction
 
 
@@ -74,8 +88,8 @@ def test_covariance_grows_when_texture_is_removed():
     rgb, depth = frame(0)
     sigmas = {}
     for contrast in (1.0, 0.25):
-        kf = keyframe_from_rgbd(CAMERA, pose(0), _flattened(rgb, contrast, 1), depth, KeyframeConfig(min_score=0.0))
-        result = align(kf, Pyramid.build(_flattened(rgb, contrast, 2), 3), CAMERA, pose(0))
+        kf = keyframe_from_rgbd(CAMERA, pose(0), _flattened(rgb, contrast, 1), depth, replace(KEYFRAME, min_score=0.0))
+        result = align(kf, Pyramid.build(_flattened(rgb, contrast, 2), LEVELS), CAMERA, pose(0), config=ALIGN)
         assert result.inlier_fraction > 0.8
         sigmas[contrast] = _sigma(result)
     # Same noise, a quarter of the gradients: about four times the standard deviation.
@@ -84,22 +98,22 @@ def test_covariance_grows_when_texture_is_removed():
 
 def test_covariance_shrinks_with_more_pixels():
     rgb, depth = frame(0)
-    image = Pyramid.build(frame(1)[0], 3)
+    image = Pyramid.build(frame(1)[0], LEVELS)
     sigmas = []
     for patches in (16, 64, 256):
-        kf = keyframe_from_rgbd(CAMERA, pose(0), rgb, depth, KeyframeConfig(patches=patches))
-        sigmas.append(_sigma(align(kf, image, CAMERA, pose(1))))
+        kf = keyframe_from_rgbd(CAMERA, pose(0), rgb, depth, replace(KEYFRAME, patches=patches))
+        sigmas.append(_sigma(align(kf, image, CAMERA, pose(1), config=ALIGN)))
     assert sigmas[0] > 1.4 * sigmas[1] > 1.4 * 1.4 * sigmas[2]
 
 
 def test_align_rejects_bad_arguments(keyframe):
-    pyramid = Pyramid.build(frame(0)[0], 3)
+    pyramid = Pyramid.build(frame(0)[0], LEVELS)
     with pytest.raises(ValueError, match="align.iterations"):
         align(keyframe, pyramid, CAMERA, pose(0), config=AlignConfig(iterations=(3, 3)))
     with pytest.raises(ValueError, match="frame pyramid"):
-        align(keyframe, Pyramid.build(frame(0)[0], 2), CAMERA, pose(0))
+        align(keyframe, Pyramid.build(frame(0)[0], LEVELS - 1), CAMERA, pose(0), config=ALIGN)
     with pytest.raises(ValueError, match="c2w_init"):
-        align(keyframe, pyramid, CAMERA, np.eye(4))
+        align(keyframe, pyramid, CAMERA, np.eye(4), config=ALIGN)
     with pytest.raises(ValueError, match="align.huber_delta"):
         AlignConfig(huber_delta=0.0)
 

@@ -14,7 +14,7 @@ from latitude_edge.nerf.field import MegaNeRFField
 from latitude_edge.nerf.mega_nerf import MegaNeRF
 from latitude_edge.nerf.renderer import MapRenderer
 from latitude_edge.sim.city_renderer import look_at
-from latitude_edge.tracking.aligner import align
+from latitude_edge.tracking.aligner import AlignConfig, align
 from latitude_edge.tracking.keyframe import (KeyframeConfig, keyframe_from_rgbd, keyframe_from_samples,
                                              keyframe_pixels, patch_pixels, render_keyframe, select_patches)
 from latitude_edge.tracking.pyramid import Pyramid, grey_image, luma, sample
@@ -65,7 +65,7 @@ def test_pyramid_crops_and_converts():
 def test_patches_prefer_texture_and_spread_over_the_image():
     rgb = _texture(96, 192)
     rgb[:, :96] = 0.5  # the left half is flat
-    config = KeyframeConfig(patches=64)
+    config = KeyframeConfig(levels=3, patches=64)
     patches = select_patches(Pyramid.build(rgb, 3), config)
     assert 0 < len(patches) <= 64
     assert (patches[:, 0] * 4 >= 96 - 4).all()  # nothing on the flat half (a patch may touch its edge)
@@ -131,8 +131,9 @@ def test_keyframe_from_rgbd_checks_sizes():
         keyframe_from_rgbd(SMALL, np.eye(3, 4), rgb, np.ones((32, 63)))
     with pytest.raises(ValueError, match="keyframe rgb"):
         keyframe_from_rgbd(SMALL, np.eye(3, 4), rgb[:, :60], np.ones((32, 64)))
-    kf = keyframe_from_rgbd(SMALL, np.eye(3, 4), (rgb * 255).astype(np.uint8), np.full((32, 64), 30.0))
-    assert kf.point_counts[0] == kf.rays and kf.rays == len(keyframe_pixels(Pyramid.build(rgb, 3), KeyframeConfig()))
+    config = KeyframeConfig(levels=3)
+    kf = keyframe_from_rgbd(SMALL, np.eye(3, 4), (rgb * 255).astype(np.uint8), np.full((32, 64), 30.0), config)
+    assert kf.point_counts[0] == kf.rays and kf.rays == len(keyframe_pixels(Pyramid.build(rgb, 3), config))
 
 
 def _textured_plane_map() -> MapRenderer:
@@ -158,16 +159,17 @@ def test_keyframe_rendered_through_a_field_tracks_its_renders():
     c2w_a = look_at((-60.0, 0.0, 30.0), (0.0, 0.0, -30.0))
     step = se3_exp(torch.tensor([1.0, -0.7, 0.4, *np.radians([1.0, -0.8, 1.2])], dtype=torch.float64)).numpy()
     c2w_b = np.concatenate([c2w_a, [[0, 0, 0, 1]]]) @ step
-    rgb_a, depth_a = renderer.render_image(camera, torch.from_numpy(c2w_a), 0)
-    kf = render_keyframe(renderer, camera, c2w_a, Pyramid.build(rgb_a, 3), 0, KeyframeConfig(patches=64))
+    rgb_a, _ = renderer.render_image(camera, torch.from_numpy(c2w_a), 0)
+    # A 96 x 48 frame: three levels (a basin of ~2.5 pixels, enough for this 3-pixel motion).
+    kf = render_keyframe(renderer, camera, c2w_a, Pyramid.build(rgb_a, 3), 0, KeyframeConfig(levels=3, patches=64))
     assert kf.point_counts == (1024, 256, 64)
     world = kf.levels[0].points @ c2w_a[:, :3].T + c2w_a[:, 3]
     np.testing.assert_allclose(world[:, 0], -2.0, atol=0.01)  # on the plane
     rgb_b, _ = renderer.render_image(camera, torch.from_numpy(c2w_b[:3]), 0)
-    result = align(kf, Pyramid.build(rgb_b, 3), camera, c2w_a)
+    result = align(kf, Pyramid.build(rgb_b, 3), camera, c2w_a, config=AlignConfig(iterations=(6, 6, 8)))
     start = pose_difference(c2w_a, c2w_b[:3])
     err_m, err_deg = pose_difference(result.c2w, c2w_b[:3])
     assert start[0] > 1.0 and start[1] > 1.5
     assert err_m < 0.15 and err_deg < 0.1
     with pytest.raises(ValueError, match="keyframe guide"):
-        render_keyframe(renderer, camera, c2w_a, Pyramid.build(rgb_a[:, :48], 3), 0)
+        render_keyframe(renderer, camera, c2w_a, Pyramid.build(rgb_a[:, :48], 4), 0)

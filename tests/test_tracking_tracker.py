@@ -10,9 +10,9 @@ import pytest
 from latitude_edge.tracking.keyframe import KeyframeConfig
 from latitude_edge.tracking.motion_model import SOURCE_HOLD, SOURCE_VELOCITY
 from latitude_edge.tracking.tracker import Tracker, TrackerConfig, pose_difference
-from tracking_fixtures import CAMERA, FRAME_US, frame, pose, ray_source
+from tracking_fixtures import CAMERA, FRAME_US, TRACKER, frame, pose, ray_source
 
-CONFIG = TrackerConfig()
+CONFIG = TRACKER
 
 
 def _tracker(config: TrackerConfig = CONFIG) -> Tracker:
@@ -42,6 +42,20 @@ def test_tracks_a_fly_by_and_renews_the_keyframe():
     # The map-frame covariance is the camera-frame one rotated: same eigenvalues.
     assert np.allclose(np.linalg.eigvalsh(second.covariance_map[:3, :3]), np.linalg.eigvalsh(second.covariance_camera[:3, :3]))
     assert set(second.timings_s) == {"pyramid", "align", "keyframe"}
+
+
+def test_keyframe_renewal_can_be_left_to_the_caller():
+    tracker = _tracker(replace(CONFIG, renew_translation_m=0.5, renew_inline=False))
+    old = tracker.keyframe
+    first = tracker.track(FRAME_US, frame(1)[0])
+    assert first.ok and first.keyframe_requested and not first.keyframe_renewed
+    request = tracker.request
+    assert request.t_us == FRAME_US and np.array_equal(request.c2w, first.c2w)
+    second = tracker.track(2 * FRAME_US, frame(2)[0])  # still on the old keyframe; no second request
+    assert second.ok and not second.keyframe_requested and tracker.keyframe is old
+    tracker.set_keyframe(tracker.source(CAMERA, request.c2w, request.guide))
+    assert tracker.request is None and tracker.keyframe is not old
+    assert tracker.track(3 * FRAME_US, frame(3)[0]).ok
 
 
 def test_a_big_jump_is_a_failure_not_a_wrong_pose():
@@ -88,3 +102,6 @@ def test_tracker_usage_errors():
         TrackerConfig(keyframe=KeyframeConfig(levels=2))
     with pytest.raises(ValueError, match="tracker.gain_range"):
         TrackerConfig(gain_range=(1.5, 2.0))
+    tracker.start(FRAME_US, frame(0)[0], pose(0))
+    with pytest.raises(ValueError, match="frame t_us"):
+        tracker.track(FRAME_US, frame(1)[0])

@@ -16,7 +16,7 @@ from .flops import flops_per_frame
 from .keyframe import Keyframe, KeyframeConfig, keyframe_from_rgbd, keyframe_from_samples, keyframe_pixels, render_keyframe
 from .motion_model import MotionModel, Prediction
 from .pyramid import Pyramid
-from .tracker import Tracker, TrackerConfig, TrackResult
+from .tracker import KeyframeRequest, Tracker, TrackerConfig, TrackResult
 
 __all__ = [
     "AlignConfig", "AlignResult", "align",
@@ -25,5 +25,5 @@ __all__ = [
     "Keyframe", "KeyframeConfig", "keyframe_from_rgbd", "keyframe_from_samples", "keyframe_pixels", "render_keyframe",
     "MotionModel", "Prediction",
     "Pyramid",
-    "Tracker", "TrackerConfig", "TrackResult",
+    "KeyframeRequest", "Tracker", "TrackerConfig", "TrackResult",
 ]

@@ -61,7 +61,7 @@ class AlignConfig:
     free gain trades contrast for alignment and stalls the pose), the offset ``b`` on all.
     """
 
-    iterations: tuple[int, ...] = (6, 6, 8)
+    iterations: tuple[int, ...] = (6, 6, 8, 10)
     huber_delta: float = 0.04
     lm_lambda: float = 1e-4
     max_step_px: float = 2.0

@@ -32,7 +32,8 @@ from .pyramid import Pyramid, luma
 
 @dataclass(frozen=True)
 class KeyframeConfig:
-    """How keyframes are made.
+    """How keyframes are made (defaults: 2048 rays at most, 4 levels for a 480 x 240 frame,
+    whose coarsest level of 8-pixel blocks gives a basin of about 5 pixels).
 
     ``levels``: pyramid levels (patch side ``2^(levels - 1)`` pixels); ``patches``: at most this
     many patches, so at most ``patches * 4^(levels - 1)`` rays are rendered; ``min_score``: the
@@ -43,8 +44,8 @@ class KeyframeConfig:
     non-finite depth (sky) or one longer than ``max_depth_m``.
     """
 
-    levels: int = 3
-    patches: int = 128
+    levels: int = 4
+    patches: int = 32
     min_score: float = 0.01
     max_plane_deviation: float = 0.03
     max_depth_m: float = 2000.0
@@ -114,8 +115,9 @@ def _plane_deviation(inverse_depth: np.ndarray, side: int) -> np.ndarray:
 def select_patches(guide: Pyramid, config: KeyframeConfig) -> np.ndarray:
     """Patches (P, 2) int (column, row) in coarsest-level pixels, best first, P <= config.patches.
 
-    ``guide`` needs at least ``config.levels`` levels. Patches on the two outermost coarse
-    rows/columns are never chosen (their coarse samples would leave the valid image at once).
+    ``guide`` needs at least ``config.levels`` levels. Patches on the first coarse row and
+    column and on the last two are never chosen (their coarse samples would start outside the
+    region where :func:`~.pyramid.sample` is valid).
     """
     if len(guide.levels) < config.levels:
         raise ValueError(f"guide pyramid: expected at least {config.levels} levels, got {len(guide.levels)}")

@@ -18,10 +18,19 @@ Quality gate (any failing check fails the frame):
 - ``prior``: the pose disagrees with the motion-model prediction by more than
   ``gate_translation_m`` / ``gate_rotation_deg`` (a jump is a relocalisation, not tracking).
 
+Covariances are the aligner's Gauss-Newton ones times ``covariance_inflation``: pixel errors
+are not independent (a patch shares its render error, neighbouring pixels their blur), so the
+raw figure is optimistic; on the synthetic fly-by of the tests the errors are 2-4 raw standard
+deviations, hence the default variance factor 9 (calibrate it on real flights).
+
 After an accepted frame the keyframe is re-rendered at the new pose (the frame is the guide)
 when the pose left the keyframe by ``renew_translation_m`` / ``renew_rotation_deg``, the RMS
 residual grew past ``renew_rms_growth`` times the first one on this keyframe, or fewer than
-``renew_visible_fraction`` of its points stayed in view.
+``renew_visible_fraction`` of its points stayed in view. With ``renew_inline`` the render
+happens inside :meth:`Tracker.track`; otherwise the tracker keeps aligning to the old keyframe
+and leaves a :class:`KeyframeRequest` in :attr:`Tracker.request` for the caller to render
+elsewhere (a worker thread; a 2048-ray render through the edge field takes seconds on two
+cores) and hand back with :meth:`Tracker.set_keyframe`.
 """
 
 from __future__ import annotations
@@ -69,13 +78,15 @@ class TrackerConfig:
     gain_range: tuple[float, float] = (0.33, 3.0)
     gate_translation_m: float = 5.0
     gate_rotation_deg: float = 5.0
+    covariance_inflation: float = 9.0
+    renew_inline: bool = True
 
     def __post_init__(self) -> None:
         if len(self.align.iterations) != self.keyframe.levels:
             raise ValueError(f"tracker.align.iterations: expected {self.keyframe.levels} entries (keyframe.levels), "
                              f"got {len(self.align.iterations)}")
         for name in ("renew_translation_m", "renew_rotation_deg", "renew_rms_growth", "max_rms", "max_condition",
-                     "max_sigma_m", "max_sigma_deg", "gate_translation_m", "gate_rotation_deg"):
+                     "max_sigma_m", "max_sigma_deg", "gate_translation_m", "gate_rotation_deg", "covariance_inflation"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ValueError(f"tracker.{name}: expected a positive number, got {v!r}")
@@ -97,8 +108,9 @@ class TrackResult:
     ``ok`` and ``failures`` (gate names, empty when ok); ``c2w`` the accepted metric DRB pose
     (3, 4), ``None`` on failure; ``candidate_c2w`` what the aligner found either way (for
     logs only); ``prediction`` the motion-model prior; ``covariance_camera`` / ``covariance_map``
-    (6, 6) (:mod:`.covariance` conventions); ``alignment`` the aligner's statistics;
-    ``keyframe_renewed``; ``timings_s`` seconds per stage (``pyramid``, ``align``, ``keyframe``).
+    (6, 6) (:mod:`.covariance` conventions, inflated); ``alignment`` the aligner's statistics;
+    ``keyframe_renewed`` (rendered inline) / ``keyframe_requested`` (a new :class:`KeyframeRequest`);
+    ``timings_s`` seconds per stage (``pyramid``, ``align``, ``keyframe``).
     """
 
     t_us: int
@@ -111,7 +123,17 @@ class TrackResult:
     covariance_map: np.ndarray
     alignment: AlignResult
     keyframe_renewed: bool
+    keyframe_requested: bool
     timings_s: dict[str, float]
+
+
+@dataclass(frozen=True)
+class KeyframeRequest:
+    """A keyframe to render: ``source(camera, c2w, guide)`` for the frame accepted at ``t_us``."""
+
+    t_us: int
+    c2w: np.ndarray
+    guide: Pyramid
 
 
 def pose_difference(c2w_a: np.ndarray, c2w_b: np.ndarray) -> tuple[float, float]:
@@ -133,6 +155,7 @@ class Tracker:
         self.camera, self.source, self.config = camera, source, config
         self.motion = motion if motion is not None else MotionModel()
         self.keyframe: Keyframe | None = None
+        self.request: KeyframeRequest | None = None
         self.exposure = (1.0, 0.0)
         self._baseline_rms: float | None = None
 
@@ -147,19 +170,22 @@ class Tracker:
             raise ValueError(f"frame: expected a {self.camera.width}x{self.camera.height} image, got shape {shape}")
         return Pyramid.build(image, self.config.keyframe.levels, "frame")
 
-    def _renew(self, c2w: np.ndarray, pyramid: Pyramid) -> None:
-        self.keyframe = self.source(self.camera, c2w, pyramid)
+    def set_keyframe(self, keyframe: Keyframe) -> None:
+        """Install a keyframe (e.g. rendered for :attr:`request`); clears the request."""
+        self.keyframe = keyframe
+        self.request = None
         self._baseline_rms = None
 
     def start(self, t_us: int, image: np.ndarray, c2w: np.ndarray, exposure: tuple[float, float] = (1.0, 0.0)) -> Keyframe:
         """(Re)start from a global fix ``c2w`` (3, 4) metric DRB of ``image`` at ``t_us``: forget
-        the motion history, render a keyframe there. Returns the keyframe."""
+        the motion history and any keyframe request, render a keyframe there (inline, whatever
+        ``renew_inline`` says). Returns the keyframe."""
         pose = np.asarray(c2w, dtype=np.float64)
         pyramid = self._pyramid(image)
         self.motion.reset()
         self.motion.add_estimate(t_us, pose)
         self.exposure = (float(exposure[0]), float(exposure[1]))
-        self._renew(pose, pyramid)
+        self.set_keyframe(self.source(self.camera, pose, pyramid))
         return self.keyframe
 
     def track(self, t_us: int, image: np.ndarray) -> TrackResult:
@@ -167,27 +193,35 @@ class Tracker:
         if self.keyframe is None:
             raise RuntimeError("tracker: call start() with a global fix before track()")
         cfg = self.config
+        last_t = self.motion.last[0] if self.motion.last else -1
+        if t_us <= last_t:
+            raise ValueError(f"frame t_us: expected a time after the last accepted frame ({last_t}), got {t_us}")
         t0 = time.perf_counter()
         prediction = self.motion.predict(t_us)
         pyramid = self._pyramid(image)
         t1 = time.perf_counter()
         result = align(self.keyframe, pyramid, self.camera, prediction.c2w, self.exposure, cfg.align)
-        cov_cam = pose_covariance(result.hessian, result.residual_variance)
+        cov_cam = cfg.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
         cov_map = camera_to_map(cov_cam, result.c2w)
         t2 = time.perf_counter()
         failures = self._gate(result, cov_cam, prediction)
-        renewed = False
+        renewed = requested = False
         if not failures:
             self.motion.add_estimate(t_us, result.c2w)
             self.exposure = result.exposure
             if self._baseline_rms is None:
                 self._baseline_rms = result.rms
-            if self._needs_renewal(result):
-                self._renew(result.c2w, pyramid)
-                renewed = True
+            if self.request is None and self._needs_renewal(result):
+                if cfg.renew_inline:
+                    self.set_keyframe(self.source(self.camera, result.c2w, pyramid))
+                    renewed = True
+                else:
+                    self.request = KeyframeRequest(t_us, result.c2w, pyramid)
+                    requested = True
         t3 = time.perf_counter()
         return TrackResult(t_us, not failures, failures, None if failures else result.c2w, result.c2w, prediction,
-                           cov_cam, cov_map, result, renewed, {"pyramid": t1 - t0, "align": t2 - t1, "keyframe": t3 - t2})
+                           cov_cam, cov_map, result, renewed, requested,
+                           {"pyramid": t1 - t0, "align": t2 - t1, "keyframe": t3 - t2})
 
     def _gate(self, result: AlignResult, cov_cam: np.ndarray, prediction: Prediction) -> tuple[str, ...]:
         cfg = self.config
