@@ -12,7 +12,9 @@ import json
 import threading
 import time
 
+import cv2
 import numpy as np
+import zenoh
 
 from daemon_fixtures import (
     CAMERA,
@@ -30,6 +32,8 @@ from daemon_fixtures import (
 )
 from latitude_edge.camera import PinholeCamera
 from latitude_edge.links.frame_codec import FrameEncoding, encode_frame
+from latitude_edge.links.ros_cdr import encode_compressed_image, encode_rmw_attachment
+from latitude_edge.maps.tile_pack import TilePackError
 from latitude_edge.sim.vpe_rules import VpeRuleChecker, VpeRuleParams
 
 LENIENT = dict(expected_origin=ORIGIN_E7_MM, max_pose_gap_ms=1500.0, jitter_budget_ms=450.0)
@@ -218,3 +222,44 @@ def test_stalled_pipeline_stops_heartbeats_while_status_still_answers() -> None:
                 session.close()
     finally:
         ap.close()
+
+
+class _FlakyTiles(TruthLocaliser):
+    """The first frames hit a corrupt tile (TilePackError from the maps package), then it works."""
+
+    def __init__(self, bad_frames: int) -> None:
+        super().__init__()
+        self.bad_frames = bad_frames
+
+    def process(self, frame, control):
+        if self.bad_frames > 0:
+            self.bad_frames -= 1
+            raise TilePackError("tiles/t_3_4/cell_0.safetensors: sha256 mismatch")
+        return super().process(frame, control)
+
+
+def test_ros_compressed_images_from_rmw_zenoh_and_tile_errors() -> None:
+    zport = free_port()
+    cfg = daemon_config(zport, None, frames={"format": "ros_compressed_image", "key": "camera/image_raw/compressed",
+                                             "require_rmw_attachment": True},
+                        camera={"width": 64, "height": 48, "fx": 60.0, "fy": 60.0, "cx": 32.0, "cy": 24.0})
+    image = np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    jpeg = cv2.imencode(".jpg", image)[1].tobytes()
+    with running_daemon(cfg, _FlakyTiles(bad_frames=3)):
+        session = client_session(zport)
+        try:
+            assert _wait(lambda: bool(_status(session)))
+            pub = session.declare_publisher("camera/image_raw/compressed", congestion_control=zenoh.CongestionControl.BLOCK)
+            pub.put(encode_compressed_image(now_us() * 1000, "cam", "jpeg", jpeg))  # no attachment: rejected
+            assert _wait(lambda: _counter(session, "rejected_no_attachment") == 1)
+            for seq in range(1, 13):
+                t_ns = now_us() * 1000
+                pub.put(encode_compressed_image(t_ns, "cam", "jpeg", jpeg), attachment=encode_rmw_attachment(seq, t_ns, bytes(16)))
+                time.sleep(0.05)
+            assert _wait(lambda: _counter(session, "poses_sent") == 0 and _counter(session, "poses_accepted") >= 5)
+            status = _status(session)
+        finally:
+            session.close()
+    c = status["counters"]
+    assert c["rejected_no_attachment"] == 1 and c["tile_errors"] == 3 and c["localiser_errors"] == 0
+    assert status["last_pose"]["mavlink"] == "disabled" and status["state"] == "TRACKING"

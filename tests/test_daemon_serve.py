@@ -138,4 +138,12 @@ def test_zenoh_deploy_config_stays_on_loopback() -> None:
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
     assert all(e.startswith("tcp/127.0.0.1:") for e in json.loads(conf.get_json("listen/endpoints")))
     assert json.loads(conf.get_json("transport/link/rx/max_message_size")) == 64 * 1024 * 1024
-    assert main(["serve", "--config", str(ROOT / "deploy" / "latitude-edge.toml"), "--check"]) == 0
+    example = (ROOT / "deploy" / "latitude-edge.toml").read_text()
+    assert 'config_file = "/etc/latitude-edge/zenoh.json5"' in example  # the example uses this file
+
+
+def test_missing_zenoh_file_is_a_user_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "d.toml"
+    path.write_text(_config_text(7447, 14550).replace("[zenoh]\n", f"[zenoh]\nconfig_file = \"{tmp_path}/none.json5\"\n"))
+    assert main(["serve", "--config", str(path)]) == 2
+    assert "[zenoh] config_file" in capsys.readouterr().err

@@ -15,6 +15,7 @@ from ..config import ConfigError, DaemonConfig, load_config
 from ..daemon.eventlog import EventLog, configure_logging
 from ..daemon.factory import build_localiser
 from ..daemon.service import Daemon
+from ..links.zenoh_io import session_config
 
 HELP = "Run the localisation daemon: camera frames from Zenoh in, VISION_POSITION_ESTIMATE to the autopilot out."
 
@@ -60,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
     """Load the config, build the localiser, serve until SIGTERM/SIGINT."""
     try:
         cfg = _with_overrides(load_config(args.config), args)
+        session_config(cfg.zenoh)  # a missing or invalid Zenoh file is the user's to fix
     except (ConfigError, ValueError) as e:
         raise UserError(str(e)) from None
     if args.check:
