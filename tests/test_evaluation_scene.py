@@ -35,7 +35,7 @@ NAMES = [f"{k:06d}" for k in range(len(FLIGHT))]
 GEO = GeoReference(47.37, 8.54, 408.0)
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(scope="module", autouse=True)
 def one_thread() -> Iterator[None]:
     """One torch thread (import it into a module to apply it there): on the shared 2-core
     machine two threads made the scene 20x slower under load."""

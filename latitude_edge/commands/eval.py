@@ -42,7 +42,7 @@ QUICK_STEPS = 40
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options: --map --data --out [--split] [--regressor] [--quick] [--preset] [--tables] [--trials]
-    [--max-images] [--seed] [--direction] [--threads]."""
+    [--max-images] [--steps] [--seed] [--direction] [--threads]."""
     parser.add_argument("--map", required=True, type=Path, help="tile pack directory (manifest.json + cells/)")
     parser.add_argument("--data", required=True, type=Path,
                         help="dataset directory: a test flight (latitude-export synth --kind test-flight) or any dataset")
@@ -58,6 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"images per initial error / alpha0 in Tables II-IV (default {DEFAULT_TRIALS}; quick {QUICK_TRIALS})")
     parser.add_argument("--max-images", type=int, metavar="N",
                         help=f"Table I uses at most N images spread along the flight (default all; quick {QUICK_IMAGES})")
+    parser.add_argument("--steps", type=int, metavar="N",
+                        help=f"refinement steps per pose instead of the preset's (quick: at most {QUICK_STEPS})")
     parser.add_argument("--seed", type=int, default=0, help="seed of the initial poses and pixel sampling (default 0)")
     parser.add_argument("--direction", choices=DIRECTIONS, default="horizontal",
                         help="direction of the initial translation error: horizontal (map y-z plane, default) or 3d")
@@ -72,11 +74,11 @@ def _tables(text: str) -> list[str]:
     return [t for t in TABLES if t in names]
 
 
-def _base_config(name: str, quick: bool) -> RefineConfig:
+def _base_config(name: str, quick: bool, steps: int | None) -> RefineConfig:
+    """The preset, its step budget replaced by ``steps`` (or capped at :data:`QUICK_STEPS` when quick)."""
     base = preset(name)
-    if not quick:
-        return base
-    steps = min(base.steps, QUICK_STEPS)
+    if steps is None:
+        steps = min(base.steps, QUICK_STEPS) if quick else base.steps
     return base.replace(steps=steps, min_steps=min(base.min_steps, steps), band_update_every=min(base.band_update_every, steps))
 
 
@@ -85,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
     tables = _tables(args.tables)
     trials = args.trials if args.trials is not None else (QUICK_TRIALS if args.quick else DEFAULT_TRIALS)
     max_images = args.max_images if args.max_images is not None else (QUICK_IMAGES if args.quick else None)
-    for option, value in (("--trials", trials), ("--max-images", max_images), ("--threads", args.threads)):
+    for option, value in (("--trials", trials), ("--max-images", max_images), ("--steps", args.steps),
+                          ("--threads", args.threads)):
         if value is not None and value < 1:
             raise UserError(f"{option}: expected a positive integer, got {value}")
     torch.set_num_threads(args.threads)
@@ -112,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(str(e)) from None
     if not tables:
         raise UserError("nothing to run: " + "; ".join(notes))
-    base = _base_config(args.preset, args.quick)
+    base = _base_config(args.preset, args.quick, args.steps)
     table_one_images = evenly_spaced(names, max_images)
     ablation_images = evenly_spaced(names, trials)
     specs = plan_trials(tables, table_one_images, ablation_images, args.seed, args.direction)

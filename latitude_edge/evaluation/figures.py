@@ -109,6 +109,7 @@ def curves_figure(records: Sequence[TrialRecord], table: str, path: Path) -> boo
         axes[2][col].set_xlabel("iteration")
     axes[0][0].legend(fontsize=7)
     fig.suptitle(f"Table {table}: median over trials")
-    fig.tight_layout()
+    # Fixed margins: tight_layout measures every tick label and cost about half the figure's time.
+    fig.subplots_adjust(left=1.0 / fig.get_figwidth(), right=0.98, bottom=0.07, top=0.91, wspace=0.3, hspace=0.12)
     fig.savefig(path, dpi=100)
     return True

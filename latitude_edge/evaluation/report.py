@@ -92,6 +92,11 @@ def _num(v: float | None) -> str:
     return f"{v:.3f}" if abs(v) < 100 else f"{v:.1f}"
 
 
+def _pub(v: float | None) -> str:
+    """A published number as printed in the paper (two decimals)."""
+    return "-" if v is None else f"{v:.2f}"
+
+
 def _mark(flag: bool) -> str:
     return "yes" if flag else "no"
 
@@ -131,12 +136,12 @@ def _table_one(rows: list[dict[str, Any]]) -> list[str]:
         pu, pm = (paper.TABLE_ONE[s].get(r["method"]) for s in ("UMAD", "Mill 19"))
         lines.append(f"| {METHOD_LABELS[r['method']]} | " + " | ".join(_num(t[k]) for k in paper.TABLE_ONE_STATS)
                      + f" | {_num(rot['mean'])} | {_num(rot['max'])} | {_num(r['seconds_per_pose'])} | {r['n']} | "
-                     f"{_num(pu[1] if pu else None)} | {_num(pm[1] if pm else None)} |")
+                     f"{_pub(pu[1] if pu else None)} | {_pub(pm[1] if pm else None)} |")
     lines += ["", "The paper's Table I (translation error, m; other data):", "",
               "| Scene | Method | Max | Mean | Min | RMSE | Std |", "|---|---|---|---|---|---|---|"]
     for scene, methods in paper.TABLE_ONE.items():
         for method, values in methods.items():
-            lines.append(f"| {scene} | {METHOD_LABELS[method]} | " + " | ".join(_num(v) for v in values) + " |")
+            lines.append(f"| {scene} | {METHOD_LABELS[method]} | " + " | ".join(_pub(v) for v in values) + " |")
     return lines + [""]
 
 
@@ -152,7 +157,7 @@ def _ablation(table: str, rows: list[dict[str, Any]]) -> list[str]:
         lines.append(f"| {r['initial_error']:g} | {_mark(r['manifold'])} | {_mark(r['tdlf'])} | "
                      f"{_num(r['translation_m']['mean'])} | {_num(r['rotation_deg']['mean'])} | "
                      f"{_num(r['translation_m']['median'])} | {_num(r['rotation_deg']['median'])} | "
-                     f"{_num(r['seconds_per_pose'])} | {r['n']} | {_num(p[0] if p else None)} | {_num(p[1] if p else None)} |")
+                     f"{_num(r['seconds_per_pose'])} | {r['n']} | {_pub(p[0] if p else None)} | {_pub(p[1] if p else None)} |")
     return lines + [""]
 
 
@@ -167,7 +172,7 @@ def _alpha(rows: list[dict[str, Any]]) -> list[str]:
         lines.append(f"| {100 * r['alpha0']:g} | {_num(r['translation_m']['mean'])} | {_num(r['rotation_deg']['mean'])} | "
                      f"{_num(r['translation_m']['median'])} | {_num(r['rotation_deg']['median'])} | "
                      f"{_num(r['seconds_per_pose'])} | {r['n']} | "
-                     + " | ".join(f"{_num(p[0])} / {_num(p[1])}" if p else "-" for p in papers) + " |")
+                     + " | ".join(f"{_pub(p[0])} / {_pub(p[1])}" if p else "-" for p in papers) + " |")
     return lines + [""]
 
 

@@ -47,15 +47,16 @@ class TrialRunner:
     """Runs trials on ``dataset`` images through ``renderer`` with the ``base`` refinement config.
 
     ``prior`` is needed for Table I trials only. Images and priors are computed once per image.
+    Progress lines go to ``progress`` (``None``: the current ``sys.stderr``).
     """
 
     def __init__(self, dataset: Dataset, renderer: MapRenderer, base: RefineConfig, prior: Prior | None = None,
-                 progress: TextIO = sys.stderr) -> None:
+                 progress: TextIO | None = None) -> None:
         self.dataset = dataset
         self.renderer = renderer
         self.base = base
         self.prior = prior
-        self._progress = progress
+        self._progress = progress if progress is not None else sys.stderr
         self._images: dict[str, tuple[np.ndarray, PinholeCamera, list[str]]] = {}
         self._priors: dict[str, tuple[np.ndarray, float]] = {}
 
