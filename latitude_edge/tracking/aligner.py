@@ -220,16 +220,13 @@ def align(keyframe: Keyframe, frame: Pyramid, camera: PinholeCamera, c2w_init: n
     exposure = np.array([float(x) for x in exposure_init])
     iterations = [0] * n_levels
     converged = False
-    lin = None
-    for level in reversed(range(n_levels)):
+    for level in reversed(range(n_levels)):  # ends on level 0: ``lin`` is the finest level's
         problem = _Problem(keyframe.levels[level], frame.levels[level], level, camera, config)
         lin = problem.linearise(t_ck, exposure)
         converged = False
         if lin.valid.sum() < config.min_points:
             continue
         t_ck, exposure, lin, iterations[level], converged = _solve_level(problem, lin, t_ck, exposure, config.iterations[level])
-    if iterations[0] == 0:
-        lin = _Problem(keyframe.levels[0], frame.levels[0], 0, camera, config).linearise(t_ck, exposure)
     return _result(keyframe, lin, t_wk @ np.linalg.inv(t_ck), exposure, tuple(iterations), converged, config)
 
 
