@@ -3,10 +3,11 @@
 It behaves like a camera driver at ``rate_hz``: frame ``k`` is exposed at flight time
 ``k / rate_hz`` (the capture stamp, on the daemon clock) and published ``readout_ms`` later,
 once its image exists; ``seq`` is the tick number ``k``, so ticks the renderer could not make
-show up as sequence gaps (dropped frames), as with a real driver. The flight is scripted, so a
-frame is rendered *ahead* of its exposure instant (at most one tick ahead) and released at its
-publish time; when rendering is too slow for a tick, that tick is skipped (and counted),
-never published late with a shifted stamp.
+show up as sequence gaps (dropped frames), as with a real driver. The flight is scripted, so
+one thread renders frames *ahead* of their exposure instants (up to ``LOOKAHEAD_FRAMES``
+waiting, which absorbs render-time spikes) and another releases each at its publish time;
+when rendering cannot keep up, ticks are skipped (and counted), never published late with a
+shifted stamp.
 
 Pose of the camera (metric DRB map frame, c2w with axes x right, y up, z back)::
 
@@ -26,6 +27,7 @@ payloads for fault tests.
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from collections.abc import Sequence
@@ -46,6 +48,8 @@ from .sim_clock import SimClock
 from .vehicle import Trajectory
 
 FRAME_FORMATS = ("latitude", "ros_image")
+#: How many rendered frames may wait for their publish time (absorbs render-time spikes).
+LOOKAHEAD_FRAMES = 3
 #: Render scales :meth:`CameraPublisher.choose_render_scale` tries, best first.
 RENDER_SCALES = (1.0, 0.75, 0.5, 0.35, 0.25)
 _EMA = 0.3
@@ -152,7 +156,9 @@ class CameraPublisher:
         self.skipped_ticks = 0
         self.garbage_sent: list[str] = []
         self._render_ema_us: float | None = None
-        self._thread = threading.Thread(target=self._run, name="camera-publisher", daemon=True)
+        self._queue: queue.Queue = queue.Queue(maxsize=LOOKAHEAD_FRAMES)
+        self._threads = [threading.Thread(target=self._render_loop, name="camera-render", daemon=True),
+                         threading.Thread(target=self._publish_loop, name="camera-publish", daemon=True)]
 
     def warm_up(self, frames: int = 2) -> float:
         """Render the first tick's view ``frames`` times (the renderer builds its caches on the
@@ -178,13 +184,15 @@ class CameraPublisher:
         """Start publishing (the flight clock must have started)."""
         if self._clock.start_us is None:
             raise RuntimeError("CameraPublisher.start: start the SimClock first")
-        self._thread.start()
+        for thread in self._threads:
+            thread.start()
 
     def stop(self) -> None:
         """Stop after the current frame and undeclare the publisher (idempotent)."""
         self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=30.0)
+        for thread in self._threads:
+            if thread.is_alive():
+                thread.join(timeout=30.0)
         if self._pub is not None:
             self._pub.undeclare()
             self._pub = None
@@ -203,20 +211,19 @@ class CameraPublisher:
 
     def _next_tick(self, after: int) -> int:
         """The first tick after ``after`` whose frame can still be ready by its publish time."""
-        now_sim = self._clock.sim_us()
-        ready = now_sim + (self._render_ema_us or 0.0) - self._readout_us
+        ready = self._clock.sim_us() + (self._render_ema_us or 0.0) - self._readout_us
         k = max(after + 1, int(np.ceil(ready / self._period_us)))
         if after >= 0:
             with self._lock:
                 self.skipped_ticks += sum(not self._is_off(j * self._period_us) for j in range(after + 1, k))
         return k
 
-    def _run(self) -> None:
+    def _render_loop(self) -> None:
+        """Render ticks ahead of time into the queue (at most ``LOOKAHEAD_FRAMES`` waiting)."""
         k = self._next_tick(-1)
         while not self._stop.is_set():
             sim_us = k * self._period_us
             if self._is_off(sim_us):
-                self._stop.wait(max(0.0, (sim_us - self._clock.sim_us()) * 1e-6))
                 k += 1
                 continue
             state = self._trajectory.state(sim_us)
@@ -227,21 +234,34 @@ class CameraPublisher:
             payload = encode_payload(self.frame_format, k, capture, self.camera, image)
             render_us = (time.perf_counter() - t0) * 1e6
             self._render_ema_us = render_us if self._render_ema_us is None else (1 - _EMA) * self._render_ema_us + _EMA * render_us
+            while not self._stop.is_set():
+                try:
+                    self._queue.put((k, capture, payload, render_us / 1000.0), timeout=0.05)
+                    break
+                except queue.Full:
+                    continue
+            k = self._next_tick(k)
+
+    def _publish_loop(self) -> None:
+        """Release each rendered frame ``readout_ms`` after its exposure; drop it when too late."""
+        while not self._stop.is_set():
+            try:
+                k, capture, payload, render_ms = self._queue.get(timeout=0.05)
+            except queue.Empty:
+                continue
             publish_at = capture + self._readout_us
             if self._clock.now_us() > publish_at + self._period_us // 2:
                 with self._lock:
                     self.skipped_ticks += 1  # too late for its tick: a real driver would have dropped it
-                k = self._next_tick(k)
                 continue
             if self._stop.wait(max(0.0, (publish_at - self._clock.now_us()) * 1e-6)):
                 return
             self._pub.put(payload)
             with self._lock:
-                self.frames.append(FrameRecord(k, capture, self._clock.now_us(), render_us / 1000.0))
-            while self._bursts and self._bursts[0] <= sim_us:
+                self.frames.append(FrameRecord(k, capture, self._clock.now_us(), render_ms))
+            while self._bursts and self._bursts[0] <= k * self._period_us:
                 self._bursts.pop(0)
                 self._burst(payload, capture)
-            k = self._next_tick(k)
 
     def _burst(self, good: bytes, capture_usec: int) -> None:
         for reason, payload in garbage_frames(self._rng, good, self._clock.now_us(), capture_usec):

@@ -1,0 +1,95 @@
+"""``latitude-edge demo`` end to end: the daemon as its own process, reports on disk.
+
+- option and asset errors are reported clearly (no assets needed);
+- the plumbing (world + ``latitude-edge serve`` subprocess + emulator + report) runs on a tiny
+  asset set whose localiser never localises (no assets needed, no pose is made up);
+- the CI flight with the real demo assets: zero rule violations, a first fix, error bounds
+  (skipped, with the reason, until ``latitude_edge/assets/demo/manifest`` exists).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from latitude_edge.commands.demo import ASSETS_CONFIG, ASSETS_MARKER, TRUTH_TOLERANCE_M
+from sitl_flights import GEO, small_camera
+
+NULL_LOCALISER = '''"""A localiser that never localises (the demo plumbing test)."""
+
+
+class _Never:
+    def process(self, frame, control):
+        return None
+
+    def reset(self):
+        pass
+
+
+def build(cfg):
+    return _Never()
+'''
+
+
+def _demo(*args: str, timeout_s: float) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "latitude_edge.cli", "demo", *args], capture_output=True, text=True,
+                          timeout=timeout_s)
+
+
+def _toml(table: dict) -> str:
+    def value(v):
+        return json.dumps(v) if not isinstance(v, bool) else str(v).lower()
+    return "\n".join(f"{k} = {value(v)}" for k, v in table.items())
+
+
+def test_demo_option_and_asset_errors(tmp_path: Path) -> None:
+    missing = _demo("--assets", str(tmp_path), timeout_s=60)
+    assert missing.returncode == 2 and f"{tmp_path / ASSETS_MARKER} is missing" in missing.stderr
+    assert "external needs --mavlink" in _demo("--autopilot", "external", timeout_s=60).stderr
+    (tmp_path / ASSETS_MARKER).write_text("{}")
+    (tmp_path / ASSETS_CONFIG).write_text('[geo_reference]\nlatitude_deg = 47.0\nlongitude_deg = 8.0\n[localiser]\nfactory = "x:y"\n')
+    no_camera = _demo("--assets", str(tmp_path), timeout_s=60)
+    assert no_camera.returncode == 2 and "[camera]: required by the demo" in no_camera.stderr
+
+
+def test_demo_plumbing_with_a_localiser_that_never_fixes(tmp_path: Path) -> None:
+    assets = tmp_path / "assets"
+    assets.mkdir()
+    (assets / ASSETS_MARKER).write_text("{}")
+    (assets / "null_localiser.py").write_text(NULL_LOCALISER)
+    (assets / ASSETS_CONFIG).write_text("\n".join([
+        "[camera]", _toml(small_camera(64, 32)), "[frames]", _toml({"width": 64, "height": 32}),
+        "[geo_reference]", _toml(GEO), "[localiser]", 'factory = "null_localiser:build"']))
+    out = tmp_path / "report"
+    run = _demo("--assets", str(assets), "--mission", "ci", "--duration", "4", "--report", str(out), "--render-scale", "1",
+                timeout_s=150)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "time to first fix" in run.stdout and "rule violations" in run.stdout
+    report = json.loads((out / "report.json").read_text())
+    s = report["summary"]
+    assert s["autopilot"] == "internal" and s["frames_published"] >= 10 and s["poses"] == 0
+    assert s["time_to_first_fix_s"] is None and s["violations"] == 0, report["autopilot"]["checker"]
+    assert report["daemon_status"]["counters"]["frames_received"] >= 5
+    assert report["daemon_status"]["counters"]["localiser_no_result"] >= 5
+    assert report["autopilot"]["origins"] and len(report["truth"]["t_s"]) == 41
+    assert (out / "path.png").stat().st_size > 10_000 and "daemon_started" in (out / "daemon.log").read_text()
+    assert "| time to first fix" in (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_ci_flight_with_the_demo_assets(demo_assets: Path, tmp_path: Path) -> None:
+    out = tmp_path / "ci"
+    run = _demo("--assets", str(demo_assets), "--mission", "ci", "--report", str(out), timeout_s=170)
+    assert run.returncode == 0, run.stderr[-3000:]
+    report = json.loads((out / "report.json").read_text())
+    s = report["summary"]
+    assert s["violations"] == 0, "\n".join(report["autopilot"]["checker"])
+    assert s["time_to_first_fix_s"] is not None and s["time_to_first_fix_s"] < 20.0
+    assert s["vpe_rate_hz"] >= 5.0
+    assert s["vpe_position_error_m"]["p95"] < TRUTH_TOLERANCE_M and s["vpe_position_error_m"]["mean"] < 2.0
+    assert s["vpe_yaw_error_deg"]["p95"] < 5.0
+    assert s["ekf_position_error_m"]["p95"] < 3.0

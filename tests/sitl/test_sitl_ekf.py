@@ -1,0 +1,68 @@
+"""The emulator's navigation filter: delayed fusion, gating, resets, heading wrap."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from latitude_edge.sim.emulator_ekf import FilterParams, NavFilter
+
+STEP_US = 20_000
+SPEED = np.array([5.0, 0.0, 0.0])
+
+
+def _run(delay_us: int, stamp_at_capture: bool, seconds: float = 6.0, seed: int = 0) -> float:
+    """Fly straight north at 5 m/s; position fixes captured every 100 ms arrive ``delay_us``
+    later and are fused at their capture time (or, wrongly, at arrival). Final position error (m)."""
+    rng = np.random.default_rng(seed)
+    f = NavFilter()
+    pending: list[tuple[int, np.ndarray]] = []
+    for k in range(int(seconds * 1e6 / STEP_US)):
+        t = k * STEP_US
+        f.predict(t, rng.normal(0.0, 0.05, 3), 0.0)
+        if k % 5 == 0:
+            pending.append((t, SPEED * t * 1e-6 + rng.normal(0.0, 0.2, 3)))
+        while pending and pending[0][0] + delay_us <= t:
+            capture, z = pending.pop(0)
+            f.fuse_pose(capture if stamp_at_capture else t, z, None, 0.2, 0.1, reset=False)
+    est = f.estimate()
+    return float(np.linalg.norm(est.position_ned_m - SPEED * est.t_us * 1e-6))
+
+
+def test_delayed_fixes_fused_at_their_capture_time() -> None:
+    right = _run(200_000, stamp_at_capture=True)
+    wrong = _run(200_000, stamp_at_capture=False)
+    assert right < 0.3
+    assert wrong > 0.6  # fusing a 200 ms old fix as current lags by about speed x delay (1 m)
+
+
+def test_gate_reset_and_estimate() -> None:
+    f = NavFilter(FilterParams(gate_sigma=5.0))
+    assert f.estimate() is None
+    for k in range(50):
+        f.predict(k * STEP_US, np.zeros(3), 0.0)
+        if k % 5 == 0:
+            outcome = f.fuse_pose(k * STEP_US, np.array([10.0, 20.0, -50.0]), 0.5, 0.2, 0.1, reset=False)
+            assert outcome == ("reset" if k == 0 else "fused")
+    est = f.estimate()
+    np.testing.assert_allclose(est.position_ned_m, [10.0, 20.0, -50.0], atol=0.05)
+    assert f.fuse_pose(49 * STEP_US, np.array([60.0, 20.0, -50.0]), None, 0.2, 0.1, reset=False) == "gated"
+    np.testing.assert_allclose(f.estimate().position_ned_m, est.position_ned_m, atol=1e-9)
+    assert f.fuse_pose(49 * STEP_US, np.array([60.0, 20.0, -50.0]), None, 0.2, 0.1, reset=True) == "reset"
+    np.testing.assert_allclose(f.estimate().position_ned_m, [60.0, 20.0, -50.0], atol=1e-9)
+
+
+def test_heading_fusion_wraps_and_tracks_the_gyro_bias() -> None:
+    f = NavFilter()
+    yaw = math.pi - 0.05
+    rate, bias = 0.02, 0.01  # the vehicle turns at 0.02 rad/s; the gyro reads 0.01 rad/s high
+    for k in range(1500):
+        t = k * STEP_US
+        f.predict(t, np.zeros(3), rate + bias)
+        if k % 5 == 0:
+            truth = (yaw + rate * t * 1e-6 + math.pi) % (2 * math.pi) - math.pi  # crosses +-pi
+            f.fuse_pose(t, np.zeros(3), truth, 0.2, math.radians(5), reset=False)
+    truth = (yaw + rate * 1499 * STEP_US * 1e-6 + math.pi) % (2 * math.pi) - math.pi
+    err = (f.estimate().yaw_rad - truth + math.pi) % (2 * math.pi) - math.pi
+    assert abs(err) < math.radians(1.0)
