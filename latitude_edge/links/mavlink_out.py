@@ -130,10 +130,10 @@ class MavlinkLink:
         self._origin_last_mono = -math.inf
         self._heartbeat_last_mono = -math.inf
         self._opens = 0
-        self.sent: Counter[str] = Counter()
-        self.dropped: Counter[str] = Counter()
-        self.received: Counter[str] = Counter()
-        self.link_losses = 0
+        self._sent: Counter[str] = Counter()
+        self._dropped: Counter[str] = Counter()
+        self._received: Counter[str] = Counter()
+        self._link_losses = 0
         self._thread = threading.Thread(target=self._run, name="latitude-mavlink", daemon=True)
 
     # -- public -------------------------------------------------------------------------------
@@ -173,9 +173,9 @@ class MavlinkLink:
                 self._last_pose_usec = pose.usec
                 self._last_pose_mono = now
                 self._rate_credit = credit - 1.0
-                self.sent["VISION_POSITION_ESTIMATE"] += 1
+                self._sent["VISION_POSITION_ESTIMATE"] += 1
             else:
-                self.dropped[reason] += 1
+                self._dropped[reason] += 1
         return reason
 
     def snapshot(self) -> dict[str, Any]:
@@ -188,11 +188,11 @@ class MavlinkLink:
                 "connected": connected,
                 "autopilot_heartbeat_age_s": None if seen is None else round(time.monotonic() - seen, 3),
                 "reconnects": max(self._opens - 1, 0),
-                "link_losses": self.link_losses,
+                "link_losses": self._link_losses,
                 "origin": self._origin_state,
-                "sent": dict(self.sent),
-                "dropped": dict(self.dropped),
-                "received": dict(self.received),
+                "sent": dict(self._sent),
+                "dropped": dict(self._dropped),
+                "received": dict(self._received),
             }
 
     # -- I/O thread ---------------------------------------------------------------------------
@@ -239,7 +239,7 @@ class MavlinkLink:
     def _lost(self, reason: str) -> None:
         with self._lock:
             self._close_transport()
-            self.link_losses += 1
+            self._link_losses += 1
         self._events.event(logging.WARNING, "mavlink_link_lost", connection=str(self._endpoint), reason=reason)
 
     def _close_transport(self) -> None:
@@ -257,11 +257,11 @@ class MavlinkLink:
         if now - self._heartbeat_last_mono >= _HEARTBEAT_PERIOD_S:
             if not self._pipeline_alive():
                 self._heartbeat_last_mono = now
-                self._count(self.dropped, "heartbeat_pipeline_stalled")
+                self._count(self._dropped, "heartbeat_pipeline_stalled")
             elif self._write(self._mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,
                                                          0, 0, self._system_status())):
                 self._heartbeat_last_mono = now
-                self._count(self.sent, "HEARTBEAT")
+                self._count(self._sent, "HEARTBEAT")
         seen = self._autopilot_seen_mono
         if seen is not None and now - seen > self._cfg.link_timeout_s:
             raise LinkDown(f"no autopilot HEARTBEAT for {now - seen:.1f} s")
@@ -271,11 +271,11 @@ class MavlinkLink:
             if self._write(msg):
                 self._origin_tries += 1
                 self._origin_last_mono = now
-                self._count(self.sent, "SET_GPS_GLOBAL_ORIGIN")
+                self._count(self._sent, "SET_GPS_GLOBAL_ORIGIN")
 
     def _handle(self, msg: mavlink2.MAVLink_message) -> None:
         kind = msg.get_type()
-        self._count(self.received, kind)
+        self._count(self._received, kind)
         src = msg.get_srcSystem()
         if (src, msg.get_srcComponent()) == (self._cfg.source_system, self._cfg.source_component):
             return  # our own frames echoed back (broadcast or routed setups)
@@ -285,7 +285,7 @@ class MavlinkLink:
             self._autopilot_seen_mono = time.monotonic()
         elif kind == "TIMESYNC" and msg.tc1 == 0 and self._cfg.answer_timesync:
             if self._write(_TimesyncReply(self._clock.now_ns(), msg.ts1, src, msg.get_srcComponent())):
-                self._count(self.sent, "TIMESYNC")
+                self._count(self._sent, "TIMESYNC")
         elif kind == "GPS_GLOBAL_ORIGIN" and src == self._cfg.target_system:
             self._check_origin(msg)
 
