@@ -66,7 +66,9 @@ class FieldConfig:
     @classmethod
     def edge(cls, appearance_count: int) -> "FieldConfig":
         """Sized for two CPU cores (training and refinement); the demo map uses it."""
-        return cls(xyz_bands=10, dir_bands=4, layers=4, layer_dim=128, skip_layers=(2,), colour_dim=64,
+        # 12 xyz bands like the paper: with pose_scale_factor ~170 m the finest band resolves
+        # ~0.5 m, the survey's ground sampling; depth and width are what the CPU cannot afford.
+        return cls(xyz_bands=12, dir_bands=4, layers=4, layer_dim=128, skip_layers=(2,), colour_dim=64,
                    appearance_dim=16, appearance_count=appearance_count)
 
     def to_dict(self) -> dict[str, Any]:

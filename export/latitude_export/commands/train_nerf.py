@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from latitude_edge.cli_common import UserError
 from latitude_edge.dataset import DatasetError, load_dataset
@@ -42,15 +43,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="samples per ray (default: the profile's)")
     p.add_argument("--altitude-range", type=float, nargs=2, metavar=("TOP", "GROUND"), default=None,
                    help="metric DRB down-coordinates of the geometry slab (default: from the dataset side file)")
+    p.add_argument("--assign-samples", type=int, default=TrainSettings.assign_samples,
+                   help="samples per ray for the cell assignment (upstream 1000)")
     p.add_argument("--boundary-margin", type=float, default=1.15, help="cell overlap (upstream 1.15)")
     p.add_argument("--eval-every", type=int, default=TrainSettings.eval_every, help="steps between held-out PSNR checks")
     p.add_argument("--checkpoint-every", type=int, default=TrainSettings.checkpoint_every, help="steps between checkpoints")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast (upstream trains with AMP)")
+    p.add_argument("--depth-guided", type=int, nargs=2, metavar=("UNIFORM", "SURFACE"), default=None,
+                   help="train with UNIFORM free-space + SURFACE samples around the known depth per ray "
+                        "instead of coarse + fine (needs depth; rendering keeps the upstream sampler)")
+    p.add_argument("--depth-guided-sigma", type=float, default=TrainSettings.depth_guided_sigma_m,
+                   help="spread of the surface samples, metres")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default: torch's; 1 is faster when other work shares the cores)")
     p.add_argument("--seed", type=int, default=0)
 
 
 def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     try:
         dataset = load_dataset(args.data)
     except DatasetError as e:
@@ -60,7 +72,9 @@ def run(args: argparse.Namespace) -> int:
     depth_weight = args.depth_weight if args.depth_weight is not None else (0.01 if has_depth else 0.0)
     settings = TrainSettings(iterations=args.iterations, batch_rays=args.batch_rays, lr=args.lr, depth_weight=depth_weight,
                              eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
-                             pixels_per_image=args.pixels_per_image, seed=args.seed, bf16=args.bf16)
+                             pixels_per_image=args.pixels_per_image, assign_samples=args.assign_samples, seed=args.seed, bf16=args.bf16,
+                             depth_guided=tuple(args.depth_guided) if args.depth_guided else None,
+                             depth_guided_sigma_m=args.depth_guided_sigma)
     try:
         training = train_cells(dataset, description, args.out, settings)
     except ValueError as e:

@@ -11,6 +11,7 @@ checkpoint boundary from (seed, cell, step)).
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 import time
@@ -33,6 +34,7 @@ from latitude_edge.nerf.mega_nerf import MegaNeRF
 from latitude_edge.nerf.renderer import render_rays
 
 from .cell_assignment import assign_rays
+from .depth_guided import render_depth_guided
 from .ray_table import RayTable, build_ray_table
 from .resume import load_optimizer, read_state, save_optimizer, write_state
 
@@ -44,7 +46,10 @@ class TrainSettings:
     ``depth_weight`` multiplies the mean absolute depth error in metres (0 disables it);
     ``pixels_per_image``: random pixels kept per image (``None``: all); ``assign_samples``:
     samples per ray for the cell assignment (upstream 1000); ``eval_rays``: held-out val rays
-    (right halves) per cell for the PSNR curve; ``bf16``: CPU autocast (upstream trains with AMP).
+    (right halves) per cell for the PSNR curve; ``bf16``: CPU autocast (upstream trains with AMP);
+    ``depth_guided``: ``(uniform, surface)`` samples per ray for :mod:`.depth_guided` training
+    renders (``None``: the upstream coarse + fine sampler), surface spread
+    ``depth_guided_sigma_m`` metres.
     """
 
     iterations: int = 2000
@@ -59,6 +64,8 @@ class TrainSettings:
     eval_rays: int = 2048
     seed: int = 0
     bf16: bool = False
+    depth_guided: tuple[int, int] | None = None
+    depth_guided_sigma_m: float = 1.0
 
 
 class SectionTimer:
@@ -93,15 +100,22 @@ def _ray_loss(model: MegaNeRF, rays: RayTable, description: MapDescription, sett
               training: bool, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
     """(total loss, colour MSE) of ``rays`` rendered through ``model``."""
     autocast = torch.autocast("cpu", dtype=torch.bfloat16) if settings.bf16 else nullcontext()
+    scale = description.normalisation.pose_scale_factor
     with autocast:
-        out = render_rays(model, rays.origins, rays.dirs, rays.appearance, description.sampling,
-                          training=training, generator=generator)
-    mse = torch.mean((out.rgb.float() - rays.rgb) ** 2)
+        if training and settings.depth_guided is not None:
+            rgb, depth = render_depth_guided(model, rays.origins, rays.dirs, rays.appearance, rays.depth_m / scale,
+                                             description.sampling, *settings.depth_guided,
+                                             settings.depth_guided_sigma_m / scale, generator)
+        else:
+            out = render_rays(model, rays.origins, rays.dirs, rays.appearance, description.sampling,
+                              training=training, generator=generator)
+            rgb, depth = out.rgb, out.depth
+    mse = torch.mean((rgb.float() - rays.rgb) ** 2)
     loss = mse
     if settings.depth_weight > 0:
         valid = rays.has_depth
         if bool(valid.any()):
-            depth_m = out.depth.float()[valid] * description.normalisation.pose_scale_factor
+            depth_m = depth.float()[valid] * scale
             loss = loss + settings.depth_weight * torch.mean(torch.abs(depth_m - rays.depth_m[valid]))
     return loss, mse
 
@@ -141,14 +155,14 @@ def train_cells(dataset: Dataset, description: MapDescription, out_dir: Path, se
 
     state = read_state(out_dir)
     if state is not None:
-        if state.get("settings") != asdict(settings):
+        if state.get("settings") != _settings_json(settings):
             raise ValueError(f"{out_dir}: holds a run with other settings; use a new --out or the same settings to resume")
         _, model = load_map_checkpoint(out_dir)
         log(f"resuming: {state['cells']}")
     else:
         torch.manual_seed(settings.seed)
         model = MegaNeRF(layout, [MegaNeRFField(f) for f in description.fields])
-        state = {"settings": asdict(settings), "cells": {}}
+        state = {"settings": _settings_json(settings), "cells": {}}
     for c in range(layout.cell_count):
         _train_cell(c, model, table, assignment[:, c], val_table, val_assignment[:, c], description, settings,
                     out_dir, state, timer, rng, log)
@@ -156,6 +170,10 @@ def train_cells(dataset: Dataset, description: MapDescription, out_dir: Path, se
     save_map_checkpoint(out_dir, description, model)
     write_state(out_dir, state)
     return state
+
+
+def _settings_json(settings: TrainSettings) -> dict[str, Any]:
+    return json.loads(json.dumps(asdict(settings)))
 
 
 def _train_cell(c: int, model: MegaNeRF, table: RayTable, mask: torch.Tensor, val_table: RayTable, val_mask: torch.Tensor,
