@@ -130,7 +130,7 @@ class Daemon:
                     if sample is not None and not stop.is_set():
                         self._step(sample, control)
                     if time.monotonic() >= next_status:
-                        next_status += self._cfg.daemon.status_log_period_s
+                        next_status = time.monotonic() + self._cfg.daemon.status_log_period_s
                         self._log_status()
             finally:
                 if self._mav is not None:
