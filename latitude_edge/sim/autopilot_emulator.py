@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from .emulator_ekf import FilterParams, NavFilter, wrap_angle
+from .emulator_ekf import FilterParams, NavFilter, heading_error_deg, wrap_angle
 from .sim_clock import SimClock
 from .vehicle import Trajectory
 from .vpe_rules import JitterCorrection, Truth, Violation, VpeReport, VpeRuleChecker, VpeRuleParams
@@ -344,8 +344,7 @@ class AutopilotEmulator:
         err_m, err_yaw = math.nan, math.nan
         if truth is not None and np.all(np.isfinite(position)):
             err_m = float(np.linalg.norm(position - truth.position_ned_m))
-            true_yaw = math.atan2(truth.r_ned_body[1, 0], truth.r_ned_body[0, 0])
-            err_yaw = abs(math.degrees(wrap_angle(float(msg.yaw) - true_yaw)))
+            err_yaw = heading_error_deg(float(msg.yaw), truth.r_ned_body)
         self._vpe.append(VpeRecord(b.index, msg.usec, arrival, tuple(position.tolist()), tuple(rpy.tolist()),
                                    tuple(cov[i] for i in _URT_DIAGONAL), msg.reset_counter, outcome, err_m, err_yaw))
         self._update_health(b, arrival)
@@ -364,8 +363,9 @@ class AutopilotEmulator:
         reset = b.last_reset_counter is not None and reset_counter != b.last_reset_counter
         b.last_reset_counter = reset_counter
         t_fuse = corrected_us - round(p.rules.latency_min_ms * 1000) - round(0.5e6 / p.imu_hz)
-        offset = self._trajectory.state(self._clock.sim_us(usec)).r_ned_body @ np.asarray(p.viso_pos_body_m)
-        return b.filter.fuse_pose(t_fuse, position - offset, yaw if math.isfinite(yaw) else None, pos_sigma, yaw_sigma, reset)
+        if any(p.viso_pos_body_m):
+            position = position - self._trajectory.state(self._clock.sim_us(usec)).r_ned_body @ np.asarray(p.viso_pos_body_m)
+        return b.filter.fuse_pose(t_fuse, position, yaw if math.isfinite(yaw) else None, pos_sigma, yaw_sigma, reset)
 
     def _update_health(self, b: _Boot, now: int) -> None:
         age_ms = math.inf if b.last_vpe_arrival_us is None else (now - b.last_vpe_arrival_us) / 1000.0

@@ -73,6 +73,11 @@ def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+def heading_error_deg(yaw_rad: float, r_ned_body: np.ndarray) -> float:
+    """|``yaw_rad`` - the heading of ``r_ned_body``| in degrees (wrapped, 0..180)."""
+    return abs(math.degrees(wrap_angle(yaw_rad - math.atan2(r_ned_body[1, 0], r_ned_body[0, 0]))))
+
+
 class NavFilter:
     """Prediction from IMU samples, delayed pose fusion, resets; not thread-safe."""
 

@@ -19,7 +19,6 @@ Frames: local NED metres / body FRD for the vehicle, metric DRB for camera poses
 from __future__ import annotations
 
 import json
-import math
 import socket
 import threading
 import time
@@ -34,7 +33,7 @@ from ..links.clock import Clock
 from .autopilot_emulator import AutopilotEmulator, EmulatorParams, EmulatorReport
 from .camera_publisher import FRAME_FORMATS, CameraPublisher, FrameRecord
 from .city import City
-from .emulator_ekf import wrap_angle
+from .emulator_ekf import heading_error_deg
 from .lighting import Lighting
 from .sim_clock import SimClock
 from .vehicle import Trajectory
@@ -273,8 +272,7 @@ class World:
         except (KeyError, TypeError, ValueError, IndexError):
             return float("nan"), float("nan")
         truth = self.truth(usec)
-        true_yaw = math.atan2(truth.r_ned_body[1, 0], truth.r_ned_body[0, 0])
-        return float(np.linalg.norm(position - truth.position_ned_m)), abs(math.degrees(wrap_angle(yaw - true_yaw)))
+        return float(np.linalg.norm(position - truth.position_ned_m)), heading_error_deg(yaw, truth.r_ned_body)
 
     def snapshot(self) -> dict:
         """Live numbers: flight time, daemon state, VPE rate and latency over the last 2 s, current

@@ -7,6 +7,8 @@ emulator saw with the consumer-side rules.
 
 from __future__ import annotations
 
+import pytest
+
 from sitl_flights import flight, sitl_config
 from latitude_edge.sim.world import Faults
 
@@ -25,7 +27,7 @@ def _violations(record) -> list[str]:
 
 
 def test_camera_stops_for_two_seconds(city) -> None:
-    f = flight(city, 11.0, Faults(camera_off=((5.0, 7.0),)))
+    f = flight(city, 10.0, Faults(camera_off=((5.0, 7.0),)))
     r, emu = f.record, f.record.emulator
     assert _violations(r) == []
     captured = [_t(r, v.usec) for v in emu.vpe]
@@ -39,13 +41,14 @@ def test_camera_stops_for_two_seconds(city) -> None:
     assert counters["lost_events"] >= 1  # no frame for [gate] frame_timeout_s: LOST, then re-acquired
     assert f.status["state"] == "TRACKING" and f.status["reset_counter"] == 0  # 10 m in 2 s is within the motion bound
     assert f.localiser.resets >= 1
+    assert emu.checker_reports[0].timesync_replies >= 1  # the daemon answered the emulator's TIMESYNC requests
     late = [e.position_error_m for e in emu.estimates if _t(r, e.t_us) > 8.0]
     assert late and max(late) < 1.0  # the EKF drifted during the gap and converged again
 
 
 def test_autopilot_restart(city) -> None:
     # Down for 4 s: longer than the daemon's [mavlink] link_timeout_s (3 s), as a real reboot is.
-    f = flight(city, 14.0, Faults(autopilot_restarts=((4.0, 4.0),)))
+    f = flight(city, 12.0, Faults(autopilot_restarts=((3.0, 4.0),)))
     r, emu = f.record, f.record.emulator
     assert _violations(r) == []
     assert emu.boots == 2
@@ -55,9 +58,17 @@ def test_autopilot_restart(city) -> None:
     assert [v.outcome for v in by_boot[1]][0] in ("no_origin", "reset")  # a fresh filter
     assert sum(v.outcome == "reset" for v in by_boot[1]) == 1 and any(v.outcome == "fused" for v in by_boot[1])
     assert any(h.boot == 1 and h.healthy for h in emu.health) and emu.health[-1].healthy
-    late = [e.position_error_m for e in emu.estimates if e.boot == 1 and _t(r, e.t_us) > 11.0]
+    late = [e.position_error_m for e in emu.estimates if e.boot == 1 and _t(r, e.t_us) > 10.0]
     assert late and max(late) < 1.0
     assert f.status["mavlink"]["link_losses"] >= 1 and f.status["mavlink"]["origin"] == "acked"
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: a reboot shorter than [mavlink] link_timeout_s goes unnoticed by the "
+                   "daemon, which then never re-sends SET_GPS_GLOBAL_ORIGIN; the rebooted autopilot fuses nothing (rule 21)")
+def test_quick_autopilot_reboot_gets_the_origin_again(city) -> None:
+    f = flight(city, 8.0, Faults(autopilot_restarts=((3.0, 1.0),)))
+    emu = f.record.emulator
+    assert [b for b, _ in emu.origins] == [0, 1] and _violations(f.record) == []
 
 
 def test_frame_burst_with_garbage(city) -> None:
