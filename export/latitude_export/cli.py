@@ -9,6 +9,7 @@ from latitude_edge.cli_common import run_tool
 COMMANDS: dict[str, str] = {
     "pack": "latitude_export.commands.pack",
     "synth": "latitude_export.commands.synth",
+    "train-nerf": "latitude_export.commands.train_nerf",
     "onnx": "latitude_export.commands.onnx",
     "train-regressor": "latitude_export.commands.train_regressor",
     "import-upstream": "latitude_export.commands.import_upstream",
