@@ -189,7 +189,7 @@ def _curvature_limit(points: np.ndarray, seg: np.ndarray) -> np.ndarray:
 
 def _speed_profile(seg: np.ndarray, limit: np.ndarray) -> np.ndarray:
     """Speeds (M,) at most ``limit``, ramped at ``ALONG_ACCEL_M_S2``, zero at both ends."""
-    v = np.minimum(limit, np.inf)
+    v = np.array(limit, dtype=np.float64)
     v[0] = v[-1] = 0.0
     for j in range(1, len(v)):
         v[j] = min(v[j], math.sqrt(v[j - 1] ** 2 + 2 * ALONG_ACCEL_M_S2 * seg[j - 1]))

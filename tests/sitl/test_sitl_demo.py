@@ -56,6 +56,7 @@ def test_demo_option_and_asset_errors(tmp_path: Path) -> None:
     assert no_camera.returncode == 2 and "[camera]: required by the demo" in no_camera.stderr
 
 
+@pytest.mark.slow
 def test_demo_plumbing_with_a_localiser_that_never_fixes(tmp_path: Path) -> None:
     assets = tmp_path / "assets"
     assets.mkdir()

@@ -12,6 +12,8 @@ import pytest
 from sitl_flights import flight, sitl_config
 from latitude_edge.sim.world import Faults
 
+pytestmark = pytest.mark.slow
+
 
 def _t(record, daemon_us: int) -> float:
     return (daemon_us - record.start_us) * 1e-6
