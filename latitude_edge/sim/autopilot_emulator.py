@@ -167,6 +167,7 @@ class _Boot:
         self.parser.robust_parsing = True
         self.mav = mavlink2.MAVLink(None, srcSystem=params.sysid, srcComponent=params.compid)
         self.filter = NavFilter(params.filter)
+        self.filter.predict(started_us, np.zeros(3), 0.0)  # anchors the filter's time at boot
         self.jitter = JitterCorrection()
         self.origin: tuple[int, int, int] | None = None
         self.peer: tuple[str, int] | None = None
@@ -385,7 +386,7 @@ class AutopilotEmulator:
         self._update_health(b, now)
         est = b.filter.estimate()
         if self._due(b, "estimate", now, p.estimate_log_hz) and est is not None:
-            err_yaw = abs(math.degrees(wrap_angle(est.yaw_rad - state.yaw_rad))) if b.filter.yaw_initialised else math.nan
+            err_yaw = heading_error_deg(est.yaw_rad, state.r_ned_body) if b.filter.yaw_initialised else math.nan
             self._estimates.append(EstimateRecord(b.index, now, tuple(est.position_ned_m.tolist()), est.yaw_rad,
                                                   float(np.linalg.norm(est.position_ned_m - state.position_ned_m)), err_yaw))
         if b.peer is None:

@@ -122,7 +122,7 @@ class FrameRecord:
 
 
 class CameraPublisher:
-    """A thread rendering and publishing frames on ``key`` until :meth:`stop`.
+    """Two threads rendering and publishing frames on ``key`` until :meth:`stop`.
 
     ``off``: flight-time intervals ``[start, end)`` (us) in which the camera delivers nothing;
     ``bursts``: flight times (us) after which a burst of :func:`garbage_frames` is published.

@@ -1,7 +1,7 @@
 """Failure scenarios in SITL: the camera stops, the autopilot reboots, a burst of garbage frames.
 
 Each flight runs the world and the real daemon in-process with the truth double (see
-conftest), over real Zenoh and real UDP MAVLink on loopback, and checks what the autopilot
+``sitl_flights``), over real Zenoh and real UDP MAVLink on loopback, and checks what the autopilot
 emulator saw with the consumer-side rules.
 """
 
