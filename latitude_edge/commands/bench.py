@@ -1,20 +1,32 @@
-"""``latitude-edge bench MODE``: latency benchmarks of onboard stages.
+"""``latitude-edge bench MODE``: how fast, how accurate, how close to the hardware.
 
-Modes live in :data:`MODES` (name -> :class:`BenchMode`); each adds its options and returns a
-JSON-ready result whose ``"timings"`` map names to :func:`latency_stats` dictionaries. With
-``--report DIR`` the result is written as ``bench_<mode>.json`` and ``bench_<mode>.md``.
-Timings on a shared machine are noisy; the report says how many runs they summarise.
+Modes live in :data:`MODES` (name -> :class:`BenchMode`: its options from :data:`OPTIONS` and a
+runner returning a JSON-ready result). With ``--report DIR`` a result is written as
+``bench_<mode>.json``, ``bench_<mode>.md`` and, for some modes, ``bench_<mode>.png``
+(:mod:`latitude_edge.benchmark.report`); the markdown is also printed. Timings on a shared
+machine are noisy; the reports say how many runs a figure summarises.
 
 - ``prior``: :class:`latitude_edge.prior.PosePrior` on a seeded random uint8 frame:
   ``predict`` (uint8 -> float, INTER_AREA resize, onnxruntime, pose assembly) and
   ``inference`` (the onnxruntime call alone on a prepared batch).
+- ``refine-vs-track``: on the same consecutive frames of a test flight, TDLF refinement from a
+  perturbed start vs tracking from the previous frame's pose, seconds and errors per pose,
+  keyframe renders apart, the speed ratio and the paper preset's cost by FLOPs
+  (:mod:`latitude_edge.benchmark.refinement_vs_tracking`).
+- ``flops``: FLOPs per TDLF pose and per tracked frame against this machine's measured matmul
+  rate, and the fraction of it achieved (:mod:`latitude_edge.benchmark.limits`).
+- ``flight``: sustained VPE rate and capture-to-send latency percentiles of a
+  ``latitude-edge demo`` report (:mod:`latitude_edge.benchmark.flight`).
+- ``all``: every mode whose inputs were given, into one report (``bench_all.*`` plus each mode's files).
+
+Heavy modules (torch) are imported by the modes that need them, so ``bench prior`` stays light.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import time
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,52 +34,63 @@ from typing import Any
 
 import numpy as np
 
+from ..benchmark.timing import latency_stats, time_calls
 from ..cli_common import UserError, size_argument
-from ..prior import PosePrior, PriorContractError, prepare_image
 
-HELP = "Measure onboard latencies (mean and p99), e.g. `bench prior --model regressor.onnx`."
+HELP = ("Measure onboard speed and accuracy: `bench prior|refine-vs-track|flops|flight|all` "
+        "(latencies, refinement vs tracking, FLOPs against the measured matmul rate, demo VPE rate and latency).")
+
+#: Every option of any mode: flag -> argparse keyword arguments (``required`` is set per mode).
+OPTIONS: dict[str, dict[str, Any]] = {
+    "--model": {"type": Path, "help": "regressor ONNX file (latitude-export onnx)"},
+    "--frame-size": {"type": size_argument, "default": (640, 480), "metavar": "WxH", "help": "camera frame size fed to predict"},
+    "--runs": {"type": int, "default": 100, "help": "timed prior calls"},
+    "--warmup": {"type": int, "default": 5, "help": "untimed prior calls first"},
+    "--map": {"type": Path, "help": "tile pack directory (manifest.json + cells/)"},
+    "--data": {"type": Path, "metavar": "TESTFLIGHT", "help": "dataset directory of a test flight (consecutive frames)"},
+    "--split": {"default": "test", "help": "split of --data (default test)"},
+    "--frames": {"type": int, "default": 5, "help": "first N frames of the flight (default 5; >= 2)"},
+    "--preset": {"default": "edge", "help": "refinement preset (default edge)"},
+    "--steps": {"type": int, "help": "refinement steps per pose instead of the preset's"},
+    "--start-translation-m": {"type": float, "default": 8.0, "help": "refinement start error, metres (default 8)"},
+    "--start-rotation-deg": {"type": float, "default": 8.0, "help": "refinement start error, degrees (default 8)"},
+    "--track-start": {"choices": ("truth", "refined"), "default": "truth",
+                      "help": "tracker starts at the first frame's true pose (default) or its refined pose"},
+    "--track-levels": {"type": int, "help": "tracker pyramid levels (default: the tracker's, 4)"},
+    "--track-patches": {"type": int, "help": "tracker keyframe patches (default: the tracker's, 32)"},
+    "--frame-interval-ms": {"type": float, "default": 100.0, "help": "time between frames for the motion model (default 100)"},
+    "--matmul-seconds": {"type": float, "default": 0.2, "help": "seconds per matmul measurement (default 0.2)"},
+    "--refine-vs-track": {"type": Path, "metavar": "JSON", "help": "a bench_refine-vs-track.json to compare with the limit"},
+    "--report-json": {"type": Path, "metavar": "DEMO_REPORT", "help": "report.json written by `latitude-edge demo`"},
+    "--threads": {"type": int, "default": 1, "help": "threads of the measured work: onnxruntime (prior) or torch (default 1)"},
+    "--seed": {"type": int, "default": 0, "help": "seed of the random frame / start poses and pixel sampling (default 0)"},
+}
 
 
 @dataclass(frozen=True)
 class BenchMode:
-    """One benchmark: its help line, option parser and runner (args -> JSON-ready result)."""
+    """One benchmark: its help line, options (keys of :data:`OPTIONS`), the required ones, and
+    its runner (args -> JSON-ready result)."""
 
     help: str
-    add_arguments: Callable[[argparse.ArgumentParser], None]
+    options: tuple[str, ...]
+    required: tuple[str, ...]
     run: Callable[[argparse.Namespace], dict[str, Any]]
 
 
-def latency_stats(seconds: list[float]) -> dict[str, float]:
-    """Runs, mean, p50, p99, min and max (milliseconds) of per-call durations in seconds."""
-    ms = np.asarray(seconds, dtype=np.float64) * 1e3
-    return {"runs": int(ms.size), "mean_ms": float(ms.mean()), "p50_ms": float(np.percentile(ms, 50)),
-            "p99_ms": float(np.percentile(ms, 99)), "min_ms": float(ms.min()), "max_ms": float(ms.max())}
+def _positive(args: argparse.Namespace, *names: str) -> None:
+    for name in names:
+        v = getattr(args, name)
+        if v is not None and not v >= 1:
+            raise UserError(f"--{name.replace('_', '-')}: expected a positive integer, got {v}")
 
 
-def _time_calls(fn: Callable[[], object], runs: int, warmup: int) -> list[float]:
-    for _ in range(warmup):
-        fn()
-    out = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return out
+def _prior(args: argparse.Namespace) -> dict[str, Any]:
+    from ..prior import PosePrior, PriorContractError, prepare_image
 
-
-
-def _prior_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", required=True, type=Path, help="regressor ONNX file (latitude-export onnx)")
-    parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads")
-    parser.add_argument("--frame-size", type=size_argument, default=(640, 480), metavar="WxH", help="camera frame size fed to predict")
-    parser.add_argument("--runs", type=int, default=100)
-    parser.add_argument("--warmup", type=int, default=5)
-    parser.add_argument("--seed", type=int, default=0)
-
-
-def _prior_run(args: argparse.Namespace) -> dict[str, Any]:
-    if args.runs < 1 or args.warmup < 0 or args.threads < 1:
-        raise UserError("--runs and --threads must be >= 1 and --warmup >= 0")
+    _positive(args, "runs", "threads")
+    if args.warmup < 0:
+        raise UserError(f"--warmup: expected an integer >= 0, got {args.warmup}")
     try:
         prior = PosePrior(args.model, threads=args.threads)
     except (PriorContractError, FileNotFoundError) as e:
@@ -80,14 +103,147 @@ def _prior_run(args: argparse.Namespace) -> dict[str, Any]:
         "mode": "prior", "model": str(args.model), "source": c.source, "input_size": f"{c.input_width}x{c.input_height}",
         "frame_size": f"{width}x{height}", "threads": args.threads, "warmup": args.warmup,
         "timings": {
-            "predict": latency_stats(_time_calls(lambda: prior.predict(frame), args.runs, args.warmup)),
-            "inference": latency_stats(_time_calls(lambda: prior.run_batch(batch), args.runs, args.warmup)),
+            "predict": latency_stats(time_calls(lambda: prior.predict(frame), args.runs, warmup=args.warmup)),
+            "inference": latency_stats(time_calls(lambda: prior.run_batch(batch), args.runs, warmup=args.warmup)),
         },
     }
 
 
+def _tracker_config(args: argparse.Namespace):
+    from ..tracking import AlignConfig, KeyframeConfig, TrackerConfig
+
+    base = TrackerConfig()
+    levels = base.keyframe.levels if args.track_levels is None else args.track_levels
+    patches = base.keyframe.patches if args.track_patches is None else args.track_patches
+    its = base.align.iterations
+    iterations = tuple(its[min(level, len(its) - 1)] for level in range(levels))
+    return TrackerConfig(keyframe=KeyframeConfig(levels=levels, patches=patches), align=AlignConfig(iterations=iterations))
+
+
+def _refine_config(args: argparse.Namespace):
+    from ..refine import PRESETS, preset
+
+    if args.preset not in PRESETS:
+        raise UserError(f"--preset: expected one of {sorted(PRESETS)}, got {args.preset!r}")
+    base = preset(args.preset)
+    if args.steps is None:
+        return base
+    return base.replace(steps=args.steps, min_steps=min(base.min_steps, args.steps),
+                        band_update_every=min(base.band_update_every, args.steps))
+
+
+def _refine_vs_track(args: argparse.Namespace) -> dict[str, Any]:
+    import torch
+
+    from ..benchmark.refinement_vs_tracking import RefineVsTrackSettings, run_refine_vs_track
+    from ..dataset import load_dataset
+    from ..maps.tile_pack import load_map
+
+    _positive(args, "frames", "steps", "threads", "track_levels", "track_patches")
+    torch.set_num_threads(args.threads)
+    try:
+        _, renderer = load_map(args.map)
+        dataset = load_dataset(args.data, (args.split,))
+        settings = RefineVsTrackSettings(frames=args.frames, refine=_refine_config(args),
+                                         start_translation_m=args.start_translation_m, start_rotation_deg=args.start_rotation_deg,
+                                         seed=args.seed, tracker=_tracker_config(args), track_start=args.track_start,
+                                         frame_interval_us=round(args.frame_interval_ms * 1000))
+        result = run_refine_vs_track(dataset, renderer, args.split, settings)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    return {"mode": "refine-vs-track", "map": str(args.map), "data": str(args.data), "split": args.split,
+            "preset": args.preset, "torch_threads": args.threads, **result}
+
+
+def _flops(args: argparse.Namespace, refine_vs_track: dict[str, Any] | None = None) -> dict[str, Any]:
+    import torch
+
+    from ..benchmark.field_rate import measure_field_rate
+    from ..benchmark.limits import against_limit, measured_work, nominal_work
+    from ..benchmark.matmul import SIZES, measure_rates
+    from ..maps.manifest import read_manifest
+    from ..nerf.config import FieldConfig, SamplingConfig
+
+    _positive(args, "threads")
+    if not args.matmul_seconds > 0:
+        raise UserError(f"--matmul-seconds: expected a positive number, got {args.matmul_seconds}")
+    if refine_vs_track is None and args.refine_vs_track is not None:
+        refine_vs_track = _read_json(args.refine_vs_track, "refine-vs-track")
+    if args.map is not None:
+        try:
+            description = read_manifest(args.map).description
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        field, sampling, field_source = description.fields[0], description.sampling, f"map {args.map}"
+    else:
+        field, sampling, field_source = FieldConfig.edge(1), SamplingConfig(32, 32), "edge profile (FieldConfig.edge), 32+32 samples"
+    print("bench flops: measuring matmul and field rates", file=sys.stderr, flush=True)
+    threads = sorted({1, 2, args.threads})
+    rates = measure_rates(tuple(SIZES.values()), threads, min_seconds=args.matmul_seconds)
+    torch.set_num_threads(args.threads)
+    field_rates = measure_field_rate(field, threads=args.threads, seed=args.seed)
+    rows = nominal_work(field, sampling) + measured_work(field_rates, refine_vs_track)
+    return {"mode": "flops", "field": field_source, "torch_threads": args.threads,
+            "matmul": [r.to_dict() for r in rates], "field_rates": [r.to_dict() for r in field_rates],
+            "limits": against_limit(rows, rates, args.threads),
+            "notes": ["the limit is the best measured fp32 matmul rate at the same thread count, not the vendor peak",
+                      "nominal tracked-frame FLOPs assume every LM iteration cap is used (an upper bound)"]}
+
+
+def _read_json(path: Path, mode: str) -> dict[str, Any]:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise UserError(f"{path}: cannot read as JSON ({e})") from None
+    if not isinstance(doc, dict) or doc.get("mode") != mode:
+        raise UserError(f"{path}: key 'mode': expected {mode!r} (a bench_{mode}.json), got {doc.get('mode') if isinstance(doc, dict) else doc!r}")
+    return doc
+
+
+def _flight(args: argparse.Namespace) -> dict[str, Any]:
+    from ..benchmark.flight import flight_stats, read_demo_report
+
+    try:
+        return {"mode": "flight", "report_json": str(args.report_json),
+                **flight_stats(read_demo_report(args.report_json), str(args.report_json))}
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def _all(args: argparse.Namespace) -> dict[str, Any]:
+    results: dict[str, dict[str, Any]] = {}
+    notes = []
+    if args.model is not None:
+        results["prior"] = _prior(args)
+    else:
+        notes.append("prior skipped: it needs --model ONNX")
+    rvt = None
+    if args.map is not None and args.data is not None:
+        rvt = results["refine-vs-track"] = _refine_vs_track(args)
+    else:
+        notes.append("refine-vs-track skipped: it needs --map and --data")
+    results["flops"] = _flops(args, rvt)
+    if args.report_json is not None:
+        results["flight"] = _flight(args)
+    else:
+        notes.append("flight skipped: it needs --report-json DEMO_REPORT")
+    return {"mode": "all", "modes_run": ", ".join(results), "results": results, "notes": notes}
+
+
+_PRIOR_OPTIONS = ("--model", "--threads", "--frame-size", "--runs", "--warmup", "--seed")
+_RVT_OPTIONS = ("--map", "--data", "--split", "--frames", "--preset", "--steps", "--start-translation-m",
+                "--start-rotation-deg", "--track-start", "--track-levels", "--track-patches", "--frame-interval-ms",
+                "--threads", "--seed")
+_FLOPS_OPTIONS = ("--map", "--refine-vs-track", "--matmul-seconds", "--threads", "--seed")
+
 MODES: dict[str, BenchMode] = {
-    "prior": BenchMode("ONNX pose prior (resize + onnxruntime)", _prior_arguments, _prior_run),
+    "prior": BenchMode("ONNX pose prior (resize + onnxruntime)", _PRIOR_OPTIONS, ("--model",), _prior),
+    "refine-vs-track": BenchMode("TDLF refinement vs tracking on the same test-flight frames", _RVT_OPTIONS,
+                                 ("--map", "--data"), _refine_vs_track),
+    "flops": BenchMode("FLOPs per TDLF pose and tracked frame against the measured matmul rate", _FLOPS_OPTIONS, (), _flops),
+    "flight": BenchMode("VPE rate and capture-to-send latency of a demo report", ("--report-json",), ("--report-json",), _flight),
+    "all": BenchMode("every mode whose inputs are given, into one report",
+                     tuple(dict.fromkeys(_PRIOR_OPTIONS + _RVT_OPTIONS + _FLOPS_OPTIONS + ("--report-json",))), (), _all),
 }
 
 
@@ -96,27 +252,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="mode", metavar="MODE", required=True)
     for name, mode in MODES.items():
         p = sub.add_parser(name, help=mode.help, description=mode.help)
-        mode.add_arguments(p)
-        p.add_argument("--report", type=Path, metavar="DIR", help="write bench_<mode>.json and .md here")
+        for flag in mode.options:
+            p.add_argument(flag, required=flag in mode.required, **OPTIONS[flag])
+        p.add_argument("--report", type=Path, metavar="DIR", help=f"write bench_{name}.json and .md (and .png) here")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the mode, print a table, write the report if asked."""
+    """Run the mode, print its markdown, write the report if asked."""
+    from ..benchmark.report import markdown, write_report
+
     result = MODES[args.mode].run(args)
-    table = _markdown(result)
-    print(table, end="")
+    print(markdown(result), end="")
     if args.report is not None:
-        args.report.mkdir(parents=True, exist_ok=True)
-        (args.report / f"bench_{args.mode}.json").write_text(json.dumps(result, indent=2) + "\n")
-        (args.report / f"bench_{args.mode}.md").write_text(table)
+        write_report(result, args.report)
     return 0
-
-
-def _markdown(result: dict[str, Any]) -> str:
-    lines = [f"# bench {result['mode']}", ""]
-    lines += [f"- {k}: {v}" for k, v in result.items() if k not in ("mode", "timings")]
-    lines += ["", "| stage | runs | mean (ms) | p50 (ms) | p99 (ms) | min (ms) | max (ms) |", "|---|---|---|---|---|---|---|"]
-    for name, s in result["timings"].items():
-        lines.append(f"| {name} | {s['runs']} | {s['mean_ms']:.2f} | {s['p50_ms']:.2f} | {s['p99_ms']:.2f} | {s['min_ms']:.2f} | {s['max_ms']:.2f} |")
-    lines += ["", "Timings on a shared CPU vary run to run; compare only runs on the same machine.", ""]
-    return "\n".join(lines)
