@@ -4,10 +4,12 @@ Writes ``eval.json`` (every trial), ``eval.md`` (tables, the paper's numbers bes
 ``trajectory.png`` and ``curves_table_<T>.png`` into ``--out``, plus the resumable trial log
 ``trials.jsonl`` (rerunning the same command continues where it stopped).
 
-Default sizes (edge map, edge preset; see the report for the measured seconds per pose):
-Table I on every image of the split; Tables II-IV on :data:`DEFAULT_TRIALS` images spread
-along the flight, per initial error / alpha0. ``--quick``: :data:`QUICK_TRIALS` image per
-cell, :data:`QUICK_IMAGES` Table I images and at most :data:`QUICK_STEPS` refinement steps.
+Default sizes, chosen so that a full run with the edge map and preset takes about an hour on
+the 2-core development machine (10-25 s per refinement measured there under load): Table I on
+:data:`DEFAULT_IMAGES` images spread along the flight (all of a shorter one), Tables II-IV on
+:data:`DEFAULT_TRIALS` images per initial error / alpha0, i.e. 2 x 24 + 30 x 6 = 228
+refinements. ``--quick``: :data:`QUICK_TRIALS` image per cell, :data:`QUICK_IMAGES` Table I
+images and at most :data:`QUICK_STEPS` refinement steps (a few minutes).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ HELP = ("Evaluate localisation on a map and a test flight: the paper's Table I (
         "Tables II-III (ablation over initial error) and Table IV (TDLF alpha0); JSON + markdown + PNG report.")
 
 DEFAULT_TRIALS = 6
+DEFAULT_IMAGES = 24
 QUICK_TRIALS = 1
 QUICK_IMAGES = 3
 QUICK_STEPS = 40
@@ -57,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trials", type=int, metavar="N",
                         help=f"images per initial error / alpha0 in Tables II-IV (default {DEFAULT_TRIALS}; quick {QUICK_TRIALS})")
     parser.add_argument("--max-images", type=int, metavar="N",
-                        help=f"Table I uses at most N images spread along the flight (default all; quick {QUICK_IMAGES})")
+                        help=f"Table I uses at most N images spread along the flight (default {DEFAULT_IMAGES}; quick {QUICK_IMAGES})")
     parser.add_argument("--steps", type=int, metavar="N",
                         help=f"refinement steps per pose instead of the preset's (quick: at most {QUICK_STEPS})")
     parser.add_argument("--seed", type=int, default=0, help="seed of the initial poses and pixel sampling (default 0)")
@@ -86,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     """Load the map, data and regressor, run (or resume) the trials and write the report."""
     tables = _tables(args.tables)
     trials = args.trials if args.trials is not None else (QUICK_TRIALS if args.quick else DEFAULT_TRIALS)
-    max_images = args.max_images if args.max_images is not None else (QUICK_IMAGES if args.quick else None)
+    max_images = args.max_images if args.max_images is not None else (QUICK_IMAGES if args.quick else DEFAULT_IMAGES)
     for option, value in (("--trials", trials), ("--max-images", max_images), ("--steps", args.steps),
                           ("--threads", args.threads)):
         if value is not None and value < 1:

@@ -87,7 +87,3 @@ class TrialRecord:
                        curve=ErrorCurve(**{k: list(curve[k]) for k in curve_keys}))
         except TypeError as e:
             raise ValueError(f"{where}: {e}") from None
-
-    def final_c2w(self) -> np.ndarray:
-        """``c2w_final`` as a (3, 4) float64 array."""
-        return np.asarray(self.c2w_final, dtype=np.float64)

@@ -50,8 +50,7 @@ def write_report(out_dir: Path, info: dict[str, Any], records: Sequence[TrialRec
     tables = compute_tables(records)
     doc = {"format": REPORT_FORMAT, "version": REPORT_VERSION, "info": info, "tables": tables,
            "paper": paper.as_json(), "trials": [r.to_dict() for r in records]}
-    written = [out_dir / JSON_FILE]
-    written[0].write_text(json.dumps(doc, indent=1) + "\n")
+    (out_dir / JSON_FILE).write_text(json.dumps(doc, indent=1) + "\n")
     figures = []
     if "I" in tables:
         trajectory_figure(records, out_dir / TRAJECTORY_FILE, geo)
@@ -59,10 +58,8 @@ def write_report(out_dir: Path, info: dict[str, Any], records: Sequence[TrialRec
     for table in tables:
         if curves_figure(records, table, out_dir / curves_file(table)):
             figures.append(curves_file(table))
-    written += [out_dir / f for f in figures]
     (out_dir / MARKDOWN_FILE).write_text(markdown(info, tables, figures))
-    written.insert(1, out_dir / MARKDOWN_FILE)
-    return written
+    return [out_dir / JSON_FILE, out_dir / MARKDOWN_FILE] + [out_dir / f for f in figures]
 
 
 def read_report(path: Path) -> tuple[dict[str, Any], list[TrialRecord], dict[str, Any]]:

@@ -85,17 +85,17 @@ class TrialRunner:
 
     def run_one(self, spec: TrialSpec) -> TrialRecord:
         """Run one trial (see the module docstring)."""
-        record = self.dataset.record(spec.image)
-        truth = record.c2w_metric
+        truth = self.dataset.record(spec.image).c2w_metric
         image, camera, notes = self._image(spec.image)
         if spec.translation_m is None:
             start, prior_seconds = self._prior_pose(spec.image)
+            if spec.method == "regressor":
+                t0, r0 = pose_errors(start, truth)
+                return TrialRecord(spec, truth.tolist(), start.tolist(), start.tolist(), t0, r0, t0, r0, prior_seconds, 0,
+                                   STOP_PRIOR, None, None, list(notes))
         else:
             start = perturb_pose(truth, spec.translation_m, float(spec.rotation_deg or 0.0), spec.seed, spec.direction).c2w
         t0, r0 = pose_errors(start, truth)
-        if spec.method == "regressor":
-            return TrialRecord(spec, truth.tolist(), start.tolist(), start.tolist(), t0, r0, t0, r0, prior_seconds, 0,
-                               STOP_PRIOR, None, None, list(notes))
         result = refine_pose(image, camera, start, self.renderer, trial_config(spec, self.base))
         t1, r1 = pose_errors(result.c2w, truth)
         return TrialRecord(spec, truth.tolist(), start.tolist(), result.c2w.tolist(), t0, r0, t1, r1,
