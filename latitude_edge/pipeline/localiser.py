@@ -1,0 +1,232 @@
+"""The real :class:`~latitude_edge.daemon.localiser.Localiser`: global fixes, then tracking.
+
+Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
+
+- *No track* (start, after :meth:`reset`, or after ``failures_before_relocalise`` tracking
+  failures in a row): regressor prior (onnxruntime) -> :func:`.global_fix.global_fix` (tiles,
+  TDLF refinement, keyframe, covariance). A fix that fails its own checks or the daemon's gate
+  (:func:`latitude_edge.daemon.quality.check` without the motion check, so the track never
+  starts from a fix the daemon would refuse) gives ``None``; otherwise the tracker starts at
+  it and the result is ``FixKind.GLOBAL`` with ``prior_c2w`` = the regressor's pose.
+- *Tracking*: motion-model prediction (constant velocity, refined by the autopilot's ATTITUDE /
+  LOCAL_POSITION_NED when :meth:`on_mavlink_message` is fed) -> :meth:`Tracker.track` against
+  the current keyframe -> ``FixKind.TRACK`` with the tracker's Hessian covariance and
+  ``residual`` = the alignment's mean squared luma residual; ``prior_c2w`` is ``None``. A
+  failed frame gives ``None``. Keyframe renewal is out of line: the tracker's request is
+  rendered on the :class:`~.keyframes.KeyframeWorker` thread and installed at the start of a
+  later frame.
+
+The daemon decides resets: a GLOBAL result while it is ACQUIRING again that lies beyond its
+motion bound from the last sent pose increments ``reset_counter``; while it is still TRACKING
+such a jump fails its motion gate until it declares LOST and calls :meth:`reset`.
+
+Frames: poses are metric DRB c2w (3, 4); covariances (6, 6) of ``(dp, dw)`` in DRB axes
+(metres, radians); times in microseconds (the frames' capture stamps). A frame not newer than
+the last one processed gives ``None`` (a pose is never made for an old frame, nor reused with
+a new stamp). Thread budget: torch and onnxruntime one intra-op thread each (``torch_threads``,
+``prior_threads``); the prior and the refinement run one after the other on the daemon thread
+(while no track exists the worker is idle), and while tracking the daemon thread runs the numpy
+aligner and the worker thread renders keyframes with torch.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..camera import PinholeCamera
+from ..config import GateSection
+from ..daemon.eventlog import EventLog
+from ..daemon.localiser import FixKind, Frame, LocalisationResult, ProcessControl
+from ..daemon.quality import check
+from ..maps.tile_pack import TilePackError
+from ..prior import PriorEstimate, prepare_image
+from ..tracking import Keyframe, MotionModel, Tracker
+from .autopilot import AutopilotFeed
+from .global_fix import FixRejected, GlobalFix, global_fix
+from .keyframes import Cancelled, KeyframeWorker, render_keyframe_polled
+from .map_view import MapView
+from .options import PipelineOptions
+
+
+class PriorSource(Protocol):
+    """What gives the pose prior of a frame (:class:`latitude_edge.prior.PosePrior`)."""
+
+    def predict(self, rgb: np.ndarray) -> PriorEstimate:
+        """Prior pose for an RGB frame (H, W, 3)."""
+
+
+def _poller(control: ProcessControl):
+    def poll() -> None:
+        if control.cancelled:
+            raise Cancelled
+        control.progress()
+    return poll
+
+
+class PipelineLocaliser:
+    """Prior + global TDLF fix + tracking (see the module docstring).
+
+    ``view`` gives tiles and renderers, ``prior`` the regressor; ``gate`` is the daemon's
+    ``[gate]`` (a fix must pass it to start a track); ``motion`` the motion model every track
+    shares (it keeps autopilot samples across tracks); ``events`` where failures are logged.
+    """
+
+    def __init__(self, options: PipelineOptions, view: MapView, prior: PriorSource, gate: GateSection,
+                 motion: MotionModel, events: EventLog | None = None) -> None:
+        if options.tracker.renew_inline:
+            raise ValueError("tracker.renew_inline: expected false (keyframes are renewed on the worker thread)")
+        self.options, self.view, self.prior, self.gate, self.motion = options, view, prior, gate, motion
+        self._events = events or EventLog()
+        self._feed = AutopilotFeed()
+        self._worker = KeyframeWorker(options.torch_threads)
+        self._generation = self._worker.cancel()
+        self._tracker: Tracker | None = None
+        self._fix: GlobalFix | None = None
+        self._failures = 0
+        self._last_usec = -1
+        self._counters: Counter[str] = Counter()
+        self._last_failure: str | None = None
+
+    # -- the Localiser contract ---------------------------------------------------------------
+
+    def process(self, frame: Frame, control: ProcessControl) -> LocalisationResult | None:
+        """Localise ``frame`` (see the module docstring); raises ``TilePackError`` when a tile
+        it needs cannot be loaded (the daemon counts it and skips the frame)."""
+        t0 = time.perf_counter()
+        if frame.capture_usec <= self._last_usec:
+            self._fail("stale_frame", f"capture time {frame.capture_usec} us is not after the last frame's {self._last_usec} us")
+            return None
+        self._last_usec = frame.capture_usec
+        self._feed.drain(self.motion)
+        if self._tracker is not None:
+            self._install_keyframe()
+        if self._tracker is not None and self._tracker.camera != frame.camera:
+            self._drop("the camera intrinsics changed")
+        if self._tracker is not None:
+            return self._track(frame, t0)
+        return self._acquire(frame, control, t0)
+
+    def reset(self) -> None:
+        """Forget the track: the next frame gets a global fix."""
+        self._drop("reset by the daemon")
+
+    # -- extras -------------------------------------------------------------------------------
+
+    def on_mavlink_message(self, kind: str, msg: Any, received_us: int) -> None:
+        """Autopilot message hook (called on the MAVLink I/O thread; see :mod:`.autopilot`)."""
+        if self.options.use_autopilot:
+            self._feed.on_mavlink_message(kind, msg, received_us)
+
+    @property
+    def tracking(self) -> bool:
+        """Whether a track exists (the next frame is tracked, not globally localised)."""
+        return self._tracker is not None
+
+    def wait_for_keyframe(self, timeout_s: float) -> bool:
+        """Block until the keyframe worker is idle (tests, benchmarks); False on timeout."""
+        return self._worker.wait_idle(timeout_s)
+
+    def status(self) -> dict[str, Any]:
+        """JSON-ready state: ``tracking``, consecutive ``failures``, ``counters``, ``last_failure``
+        and the tile cache (``tiles``)."""
+        return {"tracking": self.tracking, "failures": self._failures, "counters": dict(self._counters),
+                "last_failure": self._last_failure, "tiles": self.view.store.stats().to_dict()}
+
+    def close(self) -> None:
+        """Stop the keyframe worker."""
+        self._worker.close()
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _fail(self, reason: str, detail: str) -> None:
+        self._counters["failed_" + reason] += 1
+        self._last_failure = f"{reason}: {detail}"
+        self._events.event(logging.INFO, "localiser_failed", reason=reason, detail=detail, tracking=self.tracking)
+
+    def _drop(self, why: str) -> None:
+        if self._tracker is not None:
+            self._events.event(logging.INFO, "track_dropped", reason=why)
+        self._generation = self._worker.cancel()
+        self._tracker = None
+        self._fix = None
+        self._failures = 0
+
+    def _install_keyframe(self) -> None:
+        try:
+            keyframe = self._worker.take(self._generation)
+        except TilePackError:
+            self._counters["keyframe_tile_errors"] += 1
+            self._drop("a tile for the next keyframe cannot be loaded")
+            raise
+        if keyframe is not None:
+            self._tracker.set_keyframe(keyframe)
+            self._counters["keyframes_renewed"] += 1
+
+    def _acquire(self, frame: Frame, control: ProcessControl, t0: float) -> LocalisationResult | None:
+        poll = _poller(control)
+        camera = frame.camera
+        try:
+            poll()
+            prior = self.prior.predict(frame.image)
+            t1 = time.perf_counter()
+            poll()
+            image = prepare_image(frame.image, camera.height, camera.width)
+            fix = global_fix(image, camera, prior.c2w_metric, self.view, self.options, poll)
+        except Cancelled:
+            self._counters["cancelled"] += 1
+            return None
+        except FixRejected as e:
+            self._fail("fix_" + e.reason, e.detail)
+            return None
+        timing = {"prior": 1e3 * (t1 - t0), **fix.timing_ms, "total": 1e3 * (time.perf_counter() - t0)}
+        result = LocalisationResult(fix.c2w, fix.covariance, fix.residual, FixKind.GLOBAL, prior.c2w_metric, timing)
+        verdict = check(result, frame.capture_usec, self.gate, None)
+        if not verdict.ok:
+            self._fail("fix_gate_" + verdict.reason, verdict.detail)
+            return None
+        self._start_track(frame, fix)
+        self._counters["global_fixes"] += 1
+        return result
+
+    def _start_track(self, frame: Frame, fix: GlobalFix) -> None:
+        self._drop("a new global fix")
+        # The fix's keyframe (rendered at the refined pose) is the track's first: nothing renders here.
+        tracker = Tracker(frame.camera, lambda camera, c2w, guide: fix.keyframe, self.options.tracker, self.motion)
+        tracker.start(frame.capture_usec, frame.image, fix.c2w, fix.exposure)
+        self._tracker, self._fix = tracker, fix
+
+    def _track(self, frame: Frame, t0: float) -> LocalisationResult | None:
+        tracker = self._tracker
+        out = tracker.track(frame.capture_usec, frame.image)
+        if out.keyframe_requested:
+            self._worker.submit(self._generation, self._render_job(tracker.camera, tracker.request.c2w, tracker.request.guide))
+        if not out.ok:
+            self._failures += 1
+            self._fail("tracking", "+".join(out.failures))
+            if self._failures >= self.options.failures_before_relocalise:
+                self._drop(f"{self._failures} tracking failures in a row")
+            return None
+        self._failures = 0
+        self._counters["tracked"] += 1
+        timing = {**{k: 1e3 * v for k, v in out.timings_s.items()}, "total": 1e3 * (time.perf_counter() - t0)}
+        return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
+
+    def _render_job(self, camera: PinholeCamera, c2w: np.ndarray, guide):
+        """The worker's job for a keyframe at ``c2w``: tiles around it (the renewal distance as
+        margin), then a polled render with the track's appearance."""
+        appearance, options, view = self._fix.appearance, self.options, self.view
+
+        def job(poll) -> Keyframe:
+            tiles = view.tiles_near(camera, c2w, options.tracker.renew_translation_m)
+            if not tiles:
+                raise TilePackError(f"no tile of the map near the keyframe position {np.round(c2w[:, 3], 1).tolist()} m (DRB)")
+            _, renderer = view.renderers(tiles)
+            return render_keyframe_polled(renderer, camera, c2w, guide, appearance, options.tracker.keyframe,
+                                          options.keyframe_chunk_rays, poll)
+
+        return job

@@ -1,0 +1,181 @@
+"""The ``[localiser.options]`` table of the daemon config, validated.
+
+Every key, its default and its unit (see also ``deploy/latitude-edge.toml`` and ``docs/daemon.md``):
+
+- ``map`` (required): the tile-pack directory; ``regressor`` (required): the pose-prior ONNX
+  file. Relative paths resolve from the directory of the config file.
+- ``tile_cache_mb`` (512.0): memory budget of the tile cache, MiB of tensor bytes.
+- ``prior_threads`` (1): onnxruntime intra-op threads; ``torch_threads`` (1): torch intra-op
+  threads (process-wide). On two cores keep both at 1: the prior and the refinement run one
+  after the other on the daemon thread, and keyframes render on one worker thread while the
+  daemon thread tracks (numpy).
+- ``prior_uncertainty_m`` (30.0): metres added to the camera footprint radius when choosing
+  tiles around a prior; ``max_footprint_m`` (400.0): cap of the footprint radius (rays near
+  the horizon never meet the ground).
+- ``refine_preset`` (``"edge"``) and the table ``[localiser.options.refine]``: overrides of
+  :class:`~latitude_edge.refine.RefineConfig` (e.g. ``steps``, ``rays_per_step``, ``appearance``).
+- ``[localiser.options.tracker]`` (with ``[...tracker.keyframe]`` and ``[...tracker.align]``):
+  overrides of :class:`~latitude_edge.tracking.TrackerConfig`, :class:`~latitude_edge.tracking.KeyframeConfig`
+  and :class:`~latitude_edge.tracking.AlignConfig`; the ``renew_*`` keys are the keyframe
+  renewal thresholds. Keyframes are always renewed on the worker thread.
+- ``failures_before_relocalise`` (2): consecutive tracking failures after which the track is
+  dropped and the next frame gets a global fix.
+- ``keyframe_appearance`` (``"refined"``): the appearance keyframes are rendered with, the one
+  the global fix found, or an integer embedding row.
+- ``keyframe_samples`` (``[]``): ``[coarse, fine]`` samples per keyframe ray; empty = those of
+  the refinement. ``keyframe_chunk_rays`` (256): rays per render call between cancellation checks.
+- ``use_autopilot`` (true): feed the autopilot's ATTITUDE / LOCAL_POSITION_NED into the motion model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..refine import PRESETS, RefineConfig, preset
+from ..tracking import AlignConfig, KeyframeConfig, TrackerConfig
+
+WHERE = "[localiser.options]"
+APPEARANCE_REFINED = "refined"
+_MIB = 1024 * 1024
+
+
+@dataclass(frozen=True)
+class PipelineOptions:
+    """The validated options (see the module docstring); paths are absolute."""
+
+    map_dir: Path
+    regressor: Path
+    tile_cache_bytes: int = 512 * _MIB
+    prior_threads: int = 1
+    torch_threads: int = 1
+    prior_uncertainty_m: float = 30.0
+    max_footprint_m: float = 400.0
+    refine: RefineConfig = dataclasses.field(default_factory=lambda: preset("edge"))
+    tracker: TrackerConfig = dataclasses.field(default_factory=lambda: TrackerConfig(renew_inline=False))
+    failures_before_relocalise: int = 2
+    keyframe_appearance: str | int = APPEARANCE_REFINED
+    keyframe_samples: tuple[int, int] | None = None
+    keyframe_chunk_rays: int = 256
+    use_autopilot: bool = True
+
+
+_SCALARS = {  # key -> (kind, check, expectation)
+    "tile_cache_mb": (float, lambda v: math.isfinite(v) and v > 0, "a positive number of MiB"),
+    "prior_threads": (int, lambda v: v >= 1, "an integer >= 1"),
+    "torch_threads": (int, lambda v: v >= 1, "an integer >= 1"),
+    "prior_uncertainty_m": (float, lambda v: math.isfinite(v) and v >= 0, "a non-negative number of metres"),
+    "max_footprint_m": (float, lambda v: math.isfinite(v) and v > 0, "a positive number of metres"),
+    "failures_before_relocalise": (int, lambda v: v >= 1, "an integer >= 1"),
+    "keyframe_chunk_rays": (int, lambda v: v >= 1, "an integer >= 1"),
+    "use_autopilot": (bool, lambda v: True, "true or false"),
+}
+_KEYS = {"map", "regressor", "refine_preset", "refine", "tracker", "keyframe_appearance", "keyframe_samples", *_SCALARS}
+
+
+def _scalar(key: str, value: Any) -> Any:
+    kind, ok, expected = _SCALARS[key]
+    if kind is bool:
+        valid = isinstance(value, bool)
+    elif kind is int:
+        valid = isinstance(value, int) and not isinstance(value, bool)
+    else:
+        valid = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not valid or not ok(value):
+        raise ValueError(f"{WHERE} {key}: expected {expected}, got {value!r}")
+    return float(value) if kind is float else value
+
+
+def _path(table: dict[str, Any], key: str, base_dir: Path, want_dir: bool) -> Path:
+    if key not in table:
+        raise ValueError(f"{WHERE} {key}: required (the {'tile-pack directory' if want_dir else 'pose-prior ONNX file'})")
+    value = table[key]
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{WHERE} {key}: expected a path string, got {value!r}")
+    path = (base_dir / value).resolve()
+    if want_dir and not path.is_dir():
+        raise ValueError(f"{WHERE} {key}: {path} is not a directory (expected a tile pack)")
+    if not want_dir and not path.is_file():
+        raise ValueError(f"{WHERE} {key}: {path} is not a file (expected the regressor's ONNX export)")
+    return path
+
+
+def _override(base: Any, table: Any, where: str, nested: dict[str, Any] | None = None) -> Any:
+    """``base`` (a frozen dataclass) with the keys of TOML ``table`` replaced (arrays -> tuples);
+    ``nested`` maps a key to its own default dataclass (a sub-table). Errors name ``where``."""
+    if not isinstance(table, dict):
+        raise ValueError(f"{where}: expected a table, got {table!r}")
+    nested = nested or {}
+    names = {f.name for f in dataclasses.fields(base)}
+    unknown = sorted(set(table) - names)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {unknown}")
+    changes = {}
+    for key, value in table.items():
+        if key in nested:
+            changes[key] = _override(nested[key], value, f"{where}.{key}")
+        else:
+            changes[key] = tuple(value) if isinstance(value, list) else value
+    try:
+        return dataclasses.replace(base, **changes)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}: {e}") from None
+
+
+def _tracker(table: Any) -> TrackerConfig:
+    where = f"{WHERE} tracker"
+    if isinstance(table, dict) and "renew_inline" in table:
+        raise ValueError(f"{where}.renew_inline: not an option (keyframes are always renewed on the worker thread)")
+    return _override(TrackerConfig(renew_inline=False), table, where, {"keyframe": KeyframeConfig(), "align": AlignConfig()})
+
+
+def _refine(table: dict[str, Any]) -> RefineConfig:
+    name = table.get("refine_preset", "edge")
+    try:
+        base = preset(name)
+    except (TypeError, ValueError):
+        raise ValueError(f"{WHERE} refine_preset: expected one of {sorted(PRESETS)}, got {name!r}") from None
+    return _override(base, table.get("refine", {}), f"{WHERE} refine")
+
+
+def _appearance(value: Any) -> str | int:
+    if value == APPEARANCE_REFINED or (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+        return value
+    raise ValueError(f"{WHERE} keyframe_appearance: expected {APPEARANCE_REFINED!r} or an embedding row index >= 0, got {value!r}")
+
+
+def _samples(value: Any) -> tuple[int, int] | None:
+    if value == []:
+        return None
+    ok = (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+          and value[0] >= 2 and value[1] >= 0)
+    if not ok:
+        raise ValueError(f"{WHERE} keyframe_samples: expected [] or [coarse >= 2, fine >= 0], got {value!r}")
+    return int(value[0]), int(value[1])
+
+
+def parse_options(table: dict[str, Any], base_dir: Path) -> PipelineOptions:
+    """Validate the ``[localiser.options]`` table; relative paths resolve from ``base_dir``.
+
+    Raises ``ValueError`` naming ``[localiser.options]``, the key and what was expected.
+    """
+    if not isinstance(table, dict):
+        raise ValueError(f"{WHERE}: expected a table, got {table!r}")
+    unknown = sorted(set(table) - _KEYS)
+    if unknown:
+        raise ValueError(f"{WHERE}: unknown key(s) {unknown} (known: {sorted(_KEYS)})")
+    scalars = {key: _scalar(key, table[key]) for key in _SCALARS if key in table}
+    cache_mb = scalars.pop("tile_cache_mb", None)
+    return PipelineOptions(
+        map_dir=_path(table, "map", base_dir, want_dir=True),
+        regressor=_path(table, "regressor", base_dir, want_dir=False),
+        **({"tile_cache_bytes": int(cache_mb * _MIB)} if cache_mb is not None else {}),
+        refine=_refine(table),
+        tracker=_tracker(table.get("tracker", {})),
+        keyframe_appearance=_appearance(table.get("keyframe_appearance", APPEARANCE_REFINED)),
+        keyframe_samples=_samples(table.get("keyframe_samples", [])),
+        **scalars,
+    )

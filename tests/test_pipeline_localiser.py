@@ -1,0 +1,194 @@
+"""The pipeline end to end on the tiny scene (``test_pipeline_scene``), driven like the daemon:
+global fix from the ONNX prior, tracking with keyframes renewed on the worker thread, a stale
+frame, a garbage frame, a teleport (relocalisation and the daemon's reset_counter), a corrupt
+tile and cancellation."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from latitude_edge.config import GateSection
+from latitude_edge.daemon.localiser import FixKind, LocalisationResult, ProcessControl, Watchdog
+from latitude_edge.daemon.state import State, Tracker as DaemonStates
+from latitude_edge.maps.tile_pack import TilePackError, TileStore
+from latitude_edge.pipeline import build_localiser
+from test_pipeline_scene import (FAR_TILE, JUMP, PATH, frame, garbage_image, image_at, one_torch_thread, pose_error,  # noqa: F401
+                                 prior_truth, scene)
+
+#: The daemon's gate for these runs: LOST after two failures, as the pipeline's default
+#: ``failures_before_relocalise``.
+GATE = GateSection(lost_after=2)
+
+
+def control() -> ProcessControl:
+    return ProcessControl(threading.Event(), Watchdog(5.0))
+
+
+@dataclass
+class Step:
+    """One frame of the scripted flight: what was shown, what came back, what the daemon did."""
+
+    label: str
+    truth: np.ndarray | None
+    result: LocalisationResult | None
+    state: State
+    reset_counter: int
+
+
+def _fly(localiser, script) -> list[Step]:
+    """Run ``script`` [(label, k, image, truth)] through ``localiser`` and the daemon's state
+    machine as the serve loop does (LOST -> reset()). The daemon's intake rejects a frame not
+    newer than the last (label ``stale``) before the localiser sees it: here the localiser is
+    asked anyway, and the state machine is not."""
+    states, ctl, steps = DaemonStates(GATE), control(), []
+    for label, k, image, truth in script:
+        f = frame(image, k)
+        result = localiser.process(f, ctl)
+        if label == "stale":
+            steps.append(Step(label, truth, result, states.state, states.reset_counter))
+            continue
+        states.begin_frame()
+        verdict = states.on_result(f.capture_usec, result)
+        if verdict.ok:
+            states.mark_sent(f.capture_usec, result)
+        elif states.state is State.LOST:
+            localiser.reset()
+        localiser.wait_for_keyframe(60.0)  # deterministic: renewals land before the next frame
+        steps.append(Step(label, truth, result, states.state, states.reset_counter))
+    return steps
+
+
+@pytest.fixture(scope="module")
+def flight(scene):
+    localiser = build_localiser(scene.config())
+    script = [(f"path{k}", k, image_at(c2w), c2w) for k, c2w in enumerate(PATH[:7])]
+    script += [("stale", 6, image_at(PATH[6]), None), ("garbage", 6.5, garbage_image(), None)]
+    script += [(f"path{k}", k, image_at(PATH[k]), PATH[k]) for k in (7, 8, 9)]
+    script += [(f"jump{j}", 10 + j, image_at(c2w), c2w) for j, c2w in enumerate(JUMP)]
+    try:
+        yield localiser, {s.label: s for s in _fly(localiser, script)}
+    finally:
+        localiser.close()
+
+
+def test_global_fix_converges_from_the_perturbed_prior(flight):
+    _, steps = flight
+    first = steps["path0"]
+    r = first.result
+    assert r is not None and r.kind is FixKind.GLOBAL
+    prior_m, prior_deg = pose_error(r.prior_c2w, first.truth)
+    assert prior_m > 2.5 and prior_deg > 2.5  # the regressor's 2.9 m / 2.7 deg
+    assert np.allclose(r.prior_c2w, prior_truth(first.truth), atol=0.05)
+    err_m, err_deg = pose_error(r.c2w, first.truth)
+    assert err_m < 0.3 and err_deg < 0.3, (err_m, err_deg)
+    cov = r.covariance
+    assert cov.shape == (6, 6) and np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) > 0)
+    sigma = np.sqrt(np.diag(cov))
+    assert np.all(sigma[:3] > 0.005) and np.all(sigma[:3] < 1.0) and np.all(sigma[3:] < np.radians(1.0))
+    assert 0 < r.residual < 1e-3
+    assert {"prior", "tiles", "refine", "keyframe", "align", "total"} <= set(r.timing_ms)
+    assert first.state is State.TRACKING and first.reset_counter == 0
+
+
+def test_tracking_follows_the_path_with_keyframes_renewed_off_line(flight):
+    localiser, steps = flight
+    tracked = [steps[f"path{k}"] for k in range(1, 10)]
+    for s in tracked:
+        assert s.result is not None and s.result.kind is FixKind.TRACK and s.result.prior_c2w is None, s.label
+        err_m, err_deg = pose_error(s.result.c2w, s.truth)
+        assert err_m < 0.5 and err_deg < 0.5, (s.label, err_m, err_deg)
+        sigma = np.sqrt(np.diag(s.result.covariance))
+        assert np.all(sigma > 0) and sigma[:3].max() < 1.0
+        assert {"pyramid", "align", "total"} <= set(s.result.timing_ms)
+    # The flight covers 14 m; keyframes are renewed every 2.5 m, all by the worker.
+    assert localiser.status()["counters"]["keyframes_renewed"] >= 3
+
+
+def test_stale_and_garbage_frames_give_no_pose_and_tracking_resumes(flight):
+    localiser, steps = flight
+    assert steps["stale"].result is None and steps["garbage"].result is None
+    assert localiser.status()["counters"]["failed_stale_frame"] == 1
+    assert steps["garbage"].state is State.TRACKING  # one failure: the daemon keeps tracking
+    after = steps["path7"].result
+    assert after is not None and after.kind is FixKind.TRACK  # no global fix needed
+    assert pose_error(after.c2w, PATH[7])[0] < 0.5
+
+
+def test_a_jump_gives_no_pose_then_a_global_fix_and_one_reset(flight):
+    _, steps = flight
+    assert steps["jump0"].result is None and steps["jump1"].result is None
+    assert steps["jump1"].state is State.LOST and steps["jump1"].reset_counter == 0  # losing track is no reset
+    refix = steps["jump2"]
+    assert refix.result.kind is FixKind.GLOBAL and refix.result.prior_c2w is not None
+    err_m, err_deg = pose_error(refix.result.c2w, JUMP[2])
+    assert err_m < 0.3 and err_deg < 0.3, (err_m, err_deg)
+    assert refix.state is State.TRACKING and refix.reset_counter == 1  # the daemon saw the jump
+    last = steps["jump3"]
+    assert last.result.kind is FixKind.TRACK and pose_error(last.result.c2w, JUMP[3])[0] < 0.5 and last.reset_counter == 1
+    kinds = [s.result.kind for s in steps.values() if s.result is not None]
+    assert kinds.count(FixKind.GLOBAL) == 2
+
+
+def test_garbage_while_acquiring_gives_no_pose(scene):
+    localiser = build_localiser(scene.config())
+    try:
+        assert localiser.process(frame(garbage_image(1), 0), control()) is None
+        assert not localiser.tracking
+        assert any(k.startswith("failed_fix_") for k in localiser.status()["counters"])
+    finally:
+        localiser.close()
+
+
+def test_a_corrupt_tile_is_a_clear_error_and_the_other_tiles_keep_working(scene, tmp_path):
+    map_dir = scene.copy_map(tmp_path)
+    manifest = TileStore(map_dir, 1 << 30).manifest
+    (cell,) = manifest.tile_cells[FAR_TILE]
+    path = map_dir / manifest.cell_files[cell].file
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0xFF
+    path.write_bytes(bytes(data))
+    localiser = build_localiser(scene.config(tmp_path, map=str(map_dir)))
+    try:
+        with pytest.raises(TilePackError, match=path.name):  # the daemon counts tile_errors and skips the frame
+            localiser.process(frame(image_at(JUMP[0]), 0), control())
+        status = localiser.status()
+        assert not status["tracking"] and FAR_TILE in status["tiles"]["failed_tiles"]
+        result = localiser.process(frame(image_at(PATH[0]), 1), control())  # away from the bad tile
+        assert result is not None and result.kind is FixKind.GLOBAL and pose_error(result.c2w, PATH[0])[0] < 0.3
+        assert FAR_TILE not in localiser.status()["tiles"]["tiles_loaded"]
+    finally:
+        localiser.close()
+
+
+class CountingWatchdog(Watchdog):
+    """Sets ``stop`` on the ``after``-th progress report."""
+
+    def __init__(self, stop: threading.Event, after: int) -> None:
+        super().__init__(5.0)
+        self.stop, self.after, self.kicks = stop, after, 0
+
+    def kick(self) -> None:
+        super().kick()
+        self.kicks += 1
+        if self.kicks == self.after:
+            self.stop.set()
+
+
+def test_stop_cancels_a_global_fix_at_the_next_step(scene):
+    localiser = build_localiser(scene.config())
+    try:
+        stop = threading.Event()
+        dog = CountingWatchdog(stop, after=5)
+        assert localiser.process(frame(image_at(PATH[0]), 0), ProcessControl(stop, dog)) is None
+        assert dog.kicks == 5  # nothing ran after the stop but the check that saw it
+        assert localiser.status()["counters"] == {"cancelled": 1} and not localiser.tracking
+        idle = CountingWatchdog(threading.Event(), after=0)
+        idle.stop.set()
+        assert localiser.process(frame(image_at(PATH[0]), 1), ProcessControl(idle.stop, idle)) is None
+        assert idle.kicks == 0 and localiser.status()["counters"] == {"cancelled": 2}
+    finally:
+        localiser.close()
