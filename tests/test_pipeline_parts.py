@@ -1,0 +1,102 @@
+"""Pipeline parts: the interruptible keyframe render, the keyframe worker thread and the
+autopilot hand-over."""
+
+from __future__ import annotations
+
+import threading
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from latitude_edge.tracking import KeyframeConfig, MotionModel, Pyramid, render_keyframe
+from latitude_edge.tracking.motion_model import SOURCE_ATTITUDE, SOURCE_POSITION
+from latitude_edge.pipeline.autopilot import AutopilotFeed
+from latitude_edge.pipeline.keyframes import Cancelled, KeyframeWorker, render_keyframe_polled
+from test_pipeline_scene import CAMERA, PATH, image_at, one_torch_thread  # noqa: F401
+from test_refine_scene import build_renderer
+
+R_BODY_CAMERA = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+def test_polled_render_is_the_keyframe_render_in_chunks():
+    renderer = build_renderer(cells=1, coarse=12, fine=12)
+    config = KeyframeConfig(levels=3, patches=20)
+    guide = Pyramid.build(image_at(PATH[0]), 3)
+    calls = []
+    polled = render_keyframe_polled(renderer, CAMERA, PATH[0], guide, 1, config, 64, lambda: calls.append(1))
+    whole = render_keyframe(renderer, CAMERA, PATH[0], guide, 1, config)
+    assert polled.rays == whole.rays == 20 * 16 and len(calls) == 5  # ceil(320 / 64)
+    for a, b in zip(polled.levels, whole.levels):
+        np.testing.assert_allclose(a.points, b.points, atol=1e-4)
+        np.testing.assert_allclose(a.intensity, b.intensity, atol=1e-6)
+
+    def stop_before_the_third_chunk():
+        calls.append(1)
+        if len(calls) == 8:
+            raise Cancelled
+
+    with pytest.raises(Cancelled):
+        render_keyframe_polled(renderer, CAMERA, PATH[0], guide, 1, config, 64, stop_before_the_third_chunk)
+    assert len(calls) == 8
+
+
+def _tile_gone(poll):
+    raise OSError("tile gone")
+
+
+def test_worker_delivers_results_and_errors_once_per_generation():
+    worker = KeyframeWorker()
+    try:
+        gen = worker.cancel()
+        worker.submit(gen, lambda poll: "keyframe")
+        assert worker.wait_idle(30.0)
+        assert worker.take(gen) == "keyframe" and worker.take(gen) is None
+        worker.submit(gen, _tile_gone)
+        assert worker.wait_idle(30.0)
+        with pytest.raises(OSError, match="tile gone"):
+            worker.take(gen)
+        assert worker.take(gen) is None
+        worker.submit(gen - 1, lambda poll: "stale")  # an old generation's job is ignored
+        assert worker.wait_idle(30.0) and worker.take(gen) is None and worker.take(gen - 1) is None
+    finally:
+        worker.close()
+
+
+def test_cancel_aborts_a_running_job_at_its_next_poll():
+    worker = KeyframeWorker()
+    started, polls = threading.Event(), []
+
+    def endless(poll):
+        started.set()
+        while True:
+            polls.append(1)
+            poll()
+            time.sleep(0.001)
+
+    try:
+        gen = worker.cancel()
+        worker.submit(gen, endless)
+        assert started.wait(30.0)
+        new = worker.cancel()
+        assert worker.wait_idle(30.0)  # the job raised Cancelled at its next poll
+        assert worker.take(gen) is None and worker.take(new) is None and polls
+    finally:
+        worker.close()
+
+
+def test_autopilot_samples_reach_the_motion_model():
+    feed = AutopilotFeed()
+    motion = MotionModel(r_body_camera=R_BODY_CAMERA)
+    motion.add_estimate(1_000_000, PATH[0])
+    for t in (900_000, 1_000_000, 1_100_000):
+        feed.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=0.0, pitch=0.0, yaw=0.1 * t / 1e6), t)
+        feed.on_mavlink_message("LOCAL_POSITION_NED", SimpleNamespace(x=t / 1e6, y=0.0, z=-50.0), t)
+    feed.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=float("nan"), pitch=0.0, yaw=0.0), 1_200_000)
+    feed.on_mavlink_message("HEARTBEAT", SimpleNamespace(), 1_000_000)
+    assert feed.drain(motion) == 6 and feed.drain(motion) == 0  # the NaN one is skipped
+    p = motion.predict(1_100_000)
+    assert (p.rotation, p.translation) == (SOURCE_ATTITUDE, SOURCE_POSITION)
+    # 0.1 m north = 0.1 m towards DRB -back (the default geo-reference: back = south).
+    np.testing.assert_allclose(p.c2w[:, 3] - PATH[0][:, 3], [0.0, 0.0, -0.1], atol=1e-9)
