@@ -100,3 +100,37 @@ def test_autopilot_samples_reach_the_motion_model():
     assert (p.rotation, p.translation) == (SOURCE_ATTITUDE, SOURCE_POSITION)
     # 0.1 m north = 0.1 m towards DRB -back (the default geo-reference: back = south).
     np.testing.assert_allclose(p.c2w[:, 3] - PATH[0][:, 3], [0.0, 0.0, -0.1], atol=1e-9)
+
+
+def test_the_mavlink_link_hands_autopilot_messages_to_the_hook():
+    """The daemon's hook (``MavlinkLink(on_message=...)``, fed from the localiser's
+    ``on_mavlink_message``): every autopilot message, stamped on the link clock; a hook that
+    raises does not stop the link."""
+    from daemon_fixtures import FakeAutopilot, now_us
+    from latitude_edge.config import MavlinkSection
+    from latitude_edge.daemon.eventlog import EventLog
+    from latitude_edge.frames import GeoReference
+    from latitude_edge.links.clock import Clock
+    from latitude_edge.links.mavlink_out import MavlinkLink
+
+    seen = []
+
+    def hook(kind, msg, received_us):
+        seen.append((kind, msg.get_srcSystem(), received_us))
+        raise RuntimeError("consumer bug")
+
+    ap = FakeAutopilot()
+    link = MavlinkLink(MavlinkSection(connection=f"udpout:127.0.0.1:{ap.port}"), Clock("unix"), GeoReference(47.0, 8.0, 400.0),
+                       lambda: True, lambda: 4, EventLog(rate_limit_s=0.0), on_message=hook)
+    start = now_us()
+    link.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and len([s for s in seen if s[0] == "HEARTBEAT"]) < 2:
+            time.sleep(0.01)
+        beats = [s for s in seen if s[0] == "HEARTBEAT"]
+        assert len(beats) >= 2 and all(src == 1 and start <= t <= now_us() for _, src, t in beats)
+        assert link.running
+    finally:
+        link.close()
+        ap.close()

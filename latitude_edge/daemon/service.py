@@ -10,6 +10,9 @@ Shutdown: set the ``stop`` event (the serve command does it on SIGTERM/SIGINT). 
 leaves within one iteration (the localiser sees ``control.cancelled``), the MAVLink link stops
 (heartbeats end), then the liveliness token and the Zenoh session go.
 
+Hook for autopilot data: a localiser with an ``on_mavlink_message(type, msg, received_us)``
+method gets every message from the autopilot, on the MAVLink I/O thread.
+
 Hook for tile packs: when ``latitude_edge.maps.tile_pack`` exists, a ``TilePackError`` from
 the localiser (missing or corrupt tile) is counted as ``tile_errors`` and the frame is
 skipped; any other localiser exception is counted as ``localiser_errors``.
@@ -113,7 +116,8 @@ class Daemon:
             self._zenoh = zl
             if self._cfg.mavlink.enabled:
                 self._mav = MavlinkLink(self._cfg.mavlink, self._clock, self._geo, self._watchdog.alive,
-                                        lambda: _MAV_STATE[self._tracker.state], self._events)
+                                        lambda: _MAV_STATE[self._tracker.state], self._events,
+                                        on_message=getattr(self._localiser, "on_mavlink_message", None))
                 self._mav.start()
             self._events.event(logging.INFO, "daemon_started", name=self._cfg.daemon.name, config=self._cfg.source,
                                frames=self._cfg.frames.key, mavlink=self._cfg.mavlink.connection if self._mav else "disabled")

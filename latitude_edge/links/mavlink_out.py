@@ -103,11 +103,14 @@ class MavlinkLink:
     """Owns the transport and an I/O thread (receive, heartbeat, origin, reconnect).
 
     ``pipeline_alive()`` gates the heartbeat; ``system_status()`` gives its MAV_STATE.
-    :meth:`send_pose` may be called from another thread.
+    :meth:`send_pose` may be called from another thread. ``on_message(type, msg, received_us)``,
+    if given, is called on the I/O thread for every message from the autopilot
+    (``target_system``), ``received_us`` on ``clock`` (the localiser's autopilot hook).
     """
 
     def __init__(self, cfg: MavlinkSection, clock: Clock, geo: GeoReference,
-                 pipeline_alive: Callable[[], bool], system_status: Callable[[], int], events: EventLog) -> None:
+                 pipeline_alive: Callable[[], bool], system_status: Callable[[], int], events: EventLog,
+                 on_message: Callable[[str, Any, int], None] | None = None) -> None:
         self._cfg = cfg
         self._endpoint = parse_connection(cfg.connection, cfg.baud)
         self._clock = clock
@@ -115,6 +118,7 @@ class MavlinkLink:
         self._pipeline_alive = pipeline_alive
         self._system_status = system_status
         self._events = events
+        self._on_message = on_message
         self._rate_credit = _RATE_BURST
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -279,6 +283,11 @@ class MavlinkLink:
         src = msg.get_srcSystem()
         if (src, msg.get_srcComponent()) == (self._cfg.source_system, self._cfg.source_component):
             return  # our own frames echoed back (broadcast or routed setups)
+        if self._on_message is not None and src == self._cfg.target_system:
+            try:
+                self._on_message(kind, msg, self._clock.now_us())
+            except Exception as e:  # a consumer's bug must not stop the link
+                self._events.event(logging.ERROR, "mavlink_listener_error", reason=type(e).__name__, error=str(e))
         if kind == "HEARTBEAT" and src == self._cfg.target_system and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID:
             if self._autopilot_seen_mono is None:
                 self._events.event(logging.INFO, "mavlink_autopilot_seen", sysid=src, compid=msg.get_srcComponent())
