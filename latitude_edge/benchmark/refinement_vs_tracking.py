@@ -2,13 +2,14 @@
 
 (a) *Refinement*: every frame is refined with :func:`latitude_edge.refine.refine_pose` (method
 ``latitude``: tangent twist + TDLF, the given preset) from its true pose perturbed by exactly
-``start_translation_m`` / ``start_rotation_deg`` (:func:`~latitude_edge.evaluation.perturbation.perturb_pose`
-through :class:`~latitude_edge.evaluation.runner.TrialRunner`, one seed per frame).
+``start_translation_m`` / ``start_rotation_deg`` (:func:`~latitude_edge.evaluation.perturbation.perturb_pose`,
+one seed per frame, also seeding the pixel sampling).
 
 (b) *Tracking*: a :class:`~latitude_edge.tracking.Tracker` starts on the first frame at its true
 pose (``track_start="truth"``) or at that frame's refined pose (``"refined"``), its keyframe
-rendered through the map there (:func:`~latitude_edge.tracking.render_keyframe`, the mean
-appearance of the map's cells), and then tracks every following frame from the previous
+rendered through the map there (:func:`~latitude_edge.tracking.render_keyframe`) with the
+appearance the first frame's refinement ended with (as the daemon would after a global fix: the
+affine exposure of the aligner cannot absorb a wrong appearance), and then tracks every following frame from the previous
 estimate (motion model), frames stamped ``frame_interval_us`` apart. Keyframe renders (the
 start and the inline renewals) are timed and counted apart from the per-frame tracking time.
 A failed frame leaves the tracker as it was (as in the daemon) and is counted with its reasons.
@@ -31,15 +32,15 @@ from typing import Any, TextIO
 
 import cv2
 import numpy as np
+import torch
 
 from ..camera import PinholeCamera
 from ..dataset import Dataset, ImageRecord
-from ..evaluation.plan import TrialSpec
-from ..evaluation.runner import TrialRunner
+from ..evaluation.perturbation import perturb_pose
+from ..evaluation.plan import OURS
 from ..nerf.config import FieldConfig, SamplingConfig
 from ..nerf.renderer import MapRenderer
-from ..refine import RefineConfig, pose_errors, preset
-from ..refine.appearance import choose_appearance
+from ..refine import RefineConfig, method_config, pose_errors, preset, refine_pose
 from ..tracking import Keyframe, Tracker, TrackerConfig, render_keyframe
 from ..tracking.pyramid import Pyramid
 from .flops import PASSES_AUTOGRAD, FieldEvaluationCounter, refinement_cost, tracked_frame_flops
@@ -114,10 +115,11 @@ def run_refine_vs_track(dataset: Dataset, renderer: MapRenderer, split: str, set
         raise ValueError(f"{dataset.root}: split {split!r} has {len(records)} frame(s); refine-vs-track needs at least 2")
     images, camera = frame_images(dataset, records)
     truths = [r.c2w_metric for r in records]
-    refined = _refine_frames(dataset, renderer, records, settings, out)
-    start = truths[0] if settings.track_start == "truth" else np.asarray(refined[0]["c2w_final"])
-    tracked, source, start_s = _track_frames(renderer, camera, images, truths, start, settings, out)
-    rows = [{"name": r.name, "refine": {k: v for k, v in a.items() if k != "c2w_final"}, "track": b}
+    refined = _refine_frames(renderer, camera, images, records, truths, settings, out)
+    start = truths[0] if settings.track_start == "truth" else refined[0]["c2w_final"]
+    appearance = _appearance(refined[0]["appearance"])
+    tracked, source, start_s = _track_frames(renderer, camera, images, truths, start, appearance, settings, out)
+    rows = [{"name": r.name, "refine": {k: v for k, v in a.items() if k not in ("c2w_final", "appearance")}, "track": b}
             for r, a, b in zip(records, refined, [None] + tracked)]
     refine_summary = _refine_summary(refined)
     track_summary = _track_summary(tracked, source, start_s)
@@ -126,7 +128,7 @@ def run_refine_vs_track(dataset: Dataset, renderer: MapRenderer, split: str, set
             "speed_ratio": {"per_frame": refine_summary["seconds_mean"] / track_summary["seconds_mean"],
                             "with_renewals": refine_summary["seconds_mean"] / track_summary["seconds_with_renewals_mean"]},
             "paper_cost": _paper_cost(renderer, refine_summary["achieved_gflops"]),
-            "motion": motion, "camera": f"{camera.width}x{camera.height}",
+            "motion": motion, "track_appearance": refined[0]["appearance"], "camera": f"{camera.width}x{camera.height}",
             "settings": {"frames": len(records), "refine": settings.refine.to_dict(),
                          "start_translation_m": settings.start_translation_m, "start_rotation_deg": settings.start_rotation_deg,
                          "seed": settings.seed, "track_start": settings.track_start,
@@ -135,30 +137,36 @@ def run_refine_vs_track(dataset: Dataset, renderer: MapRenderer, split: str, set
             "notes": _notes(tracked, motion, settings)}
 
 
-def _refine_frames(dataset: Dataset, renderer: MapRenderer, records: list[ImageRecord], settings: RefineVsTrackSettings,
-                   out: TextIO) -> list[dict[str, Any]]:
-    runner = TrialRunner(dataset, renderer, settings.refine, progress=out)
+def _refine_frames(renderer: MapRenderer, camera: PinholeCamera, images: list[np.ndarray], records: list[ImageRecord],
+                   truths: list[np.ndarray], settings: RefineVsTrackSettings, out: TextIO) -> list[dict[str, Any]]:
+    config = method_config(OURS, settings.refine)
     rows = []
-    for i, record in enumerate(records):
-        spec = TrialSpec(f"bench/refine/{record.name}", "bench", f"{settings.start_translation_m:g} m "
-                         f"{settings.start_rotation_deg:g} deg", "latitude", record.name, settings.seed + i,
-                         translation_m=settings.start_translation_m, rotation_deg=settings.start_rotation_deg)
+    for i, (record, image, truth) in enumerate(zip(records, images, truths)):
+        start = perturb_pose(truth, settings.start_translation_m, settings.start_rotation_deg, settings.seed + i).c2w
+        t0, r0 = pose_errors(start, truth)
         with FieldEvaluationCounter(renderer.model) as counter:
-            trial = runner.run_one(spec)
-        rows.append({"initial_translation_m": trial.initial_translation_m, "initial_rotation_deg": trial.initial_rotation_deg,
-                     "translation_m": trial.final_translation_m, "rotation_deg": trial.final_rotation_deg,
-                     "seconds": trial.seconds, "steps": trial.steps, "stop_reason": trial.stop_reason,
-                     "flops": counter.flops, "field_samples": counter.samples, "c2w_final": trial.c2w_final})
-        print(f"bench refine [{i + 1}/{len(records)}] {record.name}: {trial.initial_translation_m:.2f} m "
-              f"{trial.initial_rotation_deg:.2f} deg -> {trial.final_translation_m:.3f} m {trial.final_rotation_deg:.3f} deg, "
-              f"{trial.steps} steps, {trial.seconds:.1f} s", file=out, flush=True)
+            result = refine_pose(image, camera, start, renderer, config.replace(seed=settings.seed + i))
+        dt, dr = pose_errors(result.c2w, truth)
+        rows.append({"initial_translation_m": t0, "initial_rotation_deg": r0, "translation_m": dt, "rotation_deg": dr,
+                     "seconds": result.wall_time_s, "steps": result.steps, "stop_reason": result.stop_reason,
+                     "flops": counter.flops, "field_samples": counter.samples, "c2w_final": result.c2w,
+                     "appearance": result.appearance})
+        print(f"bench refine [{i + 1}/{len(records)}] {record.name}: {t0:.2f} m {r0:.2f} deg -> {dt:.3f} m {dr:.3f} deg, "
+              f"{result.steps} steps, {result.wall_time_s:.1f} s", file=out, flush=True)
     return rows
 
 
+def _appearance(refined: dict[str, Any]) -> int | torch.Tensor:
+    """What the first frame's refinement rendered with (:meth:`Appearance.to_dict` form): its
+    vector, else its embedding index."""
+    if refined["vector"] is not None:
+        return torch.tensor(refined["vector"], dtype=torch.float32)
+    return int(refined["index"])
+
+
 def _track_frames(renderer: MapRenderer, camera: PinholeCamera, images: list[np.ndarray], truths: list[np.ndarray],
-                  start: np.ndarray, settings: RefineVsTrackSettings,
+                  start: np.ndarray, appearance: int | torch.Tensor, settings: RefineVsTrackSettings,
                   out: TextIO) -> tuple[list[dict[str, Any]], _TimedSource, float]:
-    appearance = choose_appearance(list(renderer.model.cells), "mean", lambda a: 0.0).tensor().detach()
     source = _TimedSource(renderer, appearance, settings.tracker)
     tracker = Tracker(camera, source, settings.tracker)
     t0 = time.perf_counter()

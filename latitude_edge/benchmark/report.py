@@ -68,7 +68,14 @@ def refine_vs_track_tables(r: dict[str, Any]) -> list[Table]:
             f"{1e3 * t['seconds']:.1f}" + (f" + {t['render_seconds']:.2f} s render" if t["renewed"] else "")]
         frames.append([f["name"], f"{x['initial_translation_m']:.2f} / {x['initial_rotation_deg']:.2f}",
                        f"{x['translation_m']:.3f} / {x['rotation_deg']:.3f}", x["seconds"], x["steps"], x["stop_reason"], *track])
+    m, ratio = r["motion"], r["speed_ratio"]
+    headline = [["TDLF seconds per pose / tracking seconds per frame", ratio["per_frame"]],
+                ["the same, keyframe renewals amortised over the tracked frames", ratio["with_renewals"]],
+                ["true motion between frames, median m / deg",
+                 f"{fmt(m['translation_m']['median'])} / {fmt(m['rotation_deg']['median'])}"],
+                ["tracker start / keyframe appearance", f"{s['track_start']} / {r['track_appearance']['mode']}"]]
     return [
+        ("Speed ratio", ["quantity", "value"], headline),
         ("Refinement vs tracking on the same frames",
          ["method", "poses", "accepted", "s per pose (mean)", "s (median)", "error m (median / max)",
           "error deg (median / max)", "FLOPs per pose", "achieved GFLOP/s"], summary),
