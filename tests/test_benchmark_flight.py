@@ -116,3 +116,12 @@ def test_cli_writes_the_report(tmp_path, capsys):
     assert "VPE stream" in capsys.readouterr().out
     assert main(["bench", "flight", "--report-json", str(tmp_path / "missing.json")]) == 2
     assert "missing.json: demo report not found" in capsys.readouterr().err
+
+
+def test_the_reader_and_the_bench_command_do_not_import_torch():
+    import subprocess
+    import sys
+
+    code = "import sys, latitude_edge.commands.bench, latitude_edge.benchmark.flight, latitude_edge.benchmark.report; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
