@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
+from pathlib import Path
 
 import pytest
 import torch
@@ -13,6 +15,7 @@ from latitude_edge.config import load_config
 from latitude_edge.daemon import factory
 from latitude_edge.daemon.localiser import Localiser
 from latitude_edge.pipeline import PipelineLocaliser, build_localiser, parse_options
+from latitude_edge.pipeline.options import OPTION_KEYS
 from test_pipeline_scene import GEO, one_torch_thread, scene  # noqa: F401
 
 
@@ -93,3 +96,15 @@ def test_factory_errors_name_the_file_and_key(scene, tmp_path):
         build_localiser(scene.config(tmp_path, map=str(tmp_path / "empty")))
     with pytest.raises(ValueError, match=r"latitude-edge.toml: .*manifest.json: not a loadable ONNX model"):
         build_localiser(scene.config(tmp_path, regressor=str(scene.map_dir / "manifest.json")))
+
+
+def test_every_option_is_documented_and_the_example_shows_the_defaults(scene, tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    example = (root / "deploy" / "latitude-edge.toml").read_text()
+    docs = (root / "docs" / "daemon.md").read_text()
+    for key in OPTION_KEYS:
+        assert re.search(rf"^{key} = ", example, re.M) or f"[localiser.options.{key}]" in example, key
+        assert f"`{key}`" in docs, key
+    table = dict(load_config(root / "deploy" / "latitude-edge.toml").localiser.options)
+    table.update(map=str(scene.map_dir), regressor=str(scene.regressor))
+    assert parse_options(table, tmp_path) == parse_options(_options(scene), tmp_path)

@@ -73,7 +73,8 @@ _SCALARS = {  # key -> (kind, check, expectation)
     "keyframe_chunk_rays": (int, lambda v: v >= 1, "an integer >= 1"),
     "use_autopilot": (bool, lambda v: True, "true or false"),
 }
-_KEYS = {"map", "regressor", "refine_preset", "refine", "tracker", "keyframe_appearance", "keyframe_samples", *_SCALARS}
+#: Every key of the table (nested tables included by name).
+OPTION_KEYS = {"map", "regressor", "refine_preset", "refine", "tracker", "keyframe_appearance", "keyframe_samples", *_SCALARS}
 
 
 def _scalar(key: str, value: Any) -> Any:
@@ -164,9 +165,9 @@ def parse_options(table: dict[str, Any], base_dir: Path) -> PipelineOptions:
     """
     if not isinstance(table, dict):
         raise ValueError(f"{WHERE}: expected a table, got {table!r}")
-    unknown = sorted(set(table) - _KEYS)
+    unknown = sorted(set(table) - OPTION_KEYS)
     if unknown:
-        raise ValueError(f"{WHERE}: unknown key(s) {unknown} (known: {sorted(_KEYS)})")
+        raise ValueError(f"{WHERE}: unknown key(s) {unknown} (known: {sorted(OPTION_KEYS)})")
     scalars = {key: _scalar(key, table[key]) for key in _SCALARS if key in table}
     cache_mb = scalars.pop("tile_cache_mb", None)
     return PipelineOptions(
