@@ -192,3 +192,32 @@ def test_stop_cancels_a_global_fix_at_the_next_step(scene):
         assert idle.kicks == 0 and localiser.status()["counters"] == {"cancelled": 2}
     finally:
         localiser.close()
+
+
+def test_keyframe_render_errors_keep_or_drop_the_track(scene, monkeypatch):
+    """A renewal that fails to render keeps the old keyframe (the tracker asks again); one whose
+    tile cannot be loaded drops the track and is raised for the daemon to count."""
+    import latitude_edge.pipeline.localiser as module
+
+    localiser = build_localiser(scene.config(tracker={"renew_translation_m": 1.0, "keyframe": {"levels": 3, "patches": 96},
+                                                      "align": {"iterations": [6, 6, 8]}}))
+    ctl = control()
+    errors = [ValueError("flat guide"), ValueError("flat guide"), TilePackError("cells/cell_0.safetensors: bad hash")]
+
+    def failing(*args, **kwargs):
+        raise errors.pop(0)
+
+    try:
+        assert localiser.process(frame(image_at(PATH[0]), 0), ctl).kind is FixKind.GLOBAL
+        monkeypatch.setattr(module, "render_keyframe_polled", failing)
+        results = []
+        with pytest.raises(TilePackError, match="bad hash"):
+            for k in range(1, len(PATH)):
+                results.append(localiser.process(frame(image_at(PATH[k]), k), ctl))
+                localiser.wait_for_keyframe(60.0)
+        assert all(r is not None and r.kind is FixKind.TRACK for r in results)
+        counters = localiser.status()["counters"]
+        assert counters["keyframe_errors"] == 2 and counters["keyframe_tile_errors"] == 1
+        assert "keyframes_renewed" not in counters and not localiser.tracking
+    finally:
+        localiser.close()

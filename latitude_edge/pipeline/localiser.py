@@ -34,6 +34,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import Counter
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -45,10 +46,10 @@ from ..daemon.localiser import FixKind, Frame, LocalisationResult, ProcessContro
 from ..daemon.quality import check
 from ..maps.tile_pack import TilePackError
 from ..prior import PriorEstimate, prepare_image
-from ..tracking import Keyframe, MotionModel, Tracker
+from ..tracking import Keyframe, MotionModel, Pyramid, Tracker
 from .autopilot import AutopilotFeed
 from .global_fix import FixRejected, GlobalFix, global_fix
-from .keyframes import Cancelled, KeyframeWorker, render_keyframe_polled
+from .keyframes import Cancelled, KeyframeWorker, RenderJob, render_keyframe_polled
 from .map_view import MapView
 from .options import PipelineOptions
 
@@ -60,7 +61,9 @@ class PriorSource(Protocol):
         """Prior pose for an RGB frame (H, W, 3)."""
 
 
-def _poller(control: ProcessControl):
+def _poller(control: ProcessControl) -> Callable[[], None]:
+    """``poll()`` for long work: raises :class:`Cancelled` once the daemon stops, else reports progress."""
+
     def poll() -> None:
         if control.cancelled:
             raise Cancelled
@@ -157,12 +160,19 @@ class PipelineLocaliser:
         self._failures = 0
 
     def _install_keyframe(self) -> None:
+        """Install the worker's keyframe, if one is ready. A tile error drops the track and is
+        raised (the daemon counts it); another render error is logged and the tracker may ask again."""
         try:
             keyframe = self._worker.take(self._generation)
         except TilePackError:
             self._counters["keyframe_tile_errors"] += 1
             self._drop("a tile for the next keyframe cannot be loaded")
             raise
+        except Exception as e:  # e.g. no textured patch in the guide frame: keep the old keyframe
+            self._counters["keyframe_errors"] += 1
+            self._events.event(logging.WARNING, "keyframe_failed", reason=type(e).__name__, error=str(e))
+            self._tracker.request = None
+            return
         if keyframe is not None:
             self._tracker.set_keyframe(keyframe)
             self._counters["keyframes_renewed"] += 1
@@ -216,12 +226,12 @@ class PipelineLocaliser:
         timing = {**{k: 1e3 * v for k, v in out.timings_s.items()}, "total": 1e3 * (time.perf_counter() - t0)}
         return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
 
-    def _render_job(self, camera: PinholeCamera, c2w: np.ndarray, guide):
+    def _render_job(self, camera: PinholeCamera, c2w: np.ndarray, guide: Pyramid) -> RenderJob:
         """The worker's job for a keyframe at ``c2w``: tiles around it (the renewal distance as
         margin), then a polled render with the track's appearance."""
         appearance, options, view = self._fix.appearance, self.options, self.view
 
-        def job(poll) -> Keyframe:
+        def job(poll: Callable[[], None]) -> Keyframe:
             tiles = view.tiles_near(camera, c2w, options.tracker.renew_translation_m)
             if not tiles:
                 raise TilePackError(f"no tile of the map near the keyframe position {np.round(c2w[:, 3], 1).tolist()} m (DRB)")
