@@ -135,9 +135,10 @@ class PipelineLocaliser:
         return self._worker.wait_idle(timeout_s)
 
     def status(self) -> dict[str, Any]:
-        """JSON-ready state: ``tracking``, consecutive ``failures``, ``counters``, ``last_failure``
-        and the tile cache (``tiles``)."""
-        return {"tracking": self.tracking, "failures": self._failures, "counters": dict(self._counters),
+        """JSON-ready state: ``tracking``, consecutive ``failures``, the capture time of the last
+        frame processed (``last_frame_usec``), ``counters``, ``last_failure`` and the tile cache (``tiles``)."""
+        return {"tracking": self.tracking, "failures": self._failures, "last_frame_usec": self._last_usec,
+                "counters": dict(self._counters),
                 "last_failure": self._last_failure, "tiles": self.view.store.stats().to_dict()}
 
     def close(self) -> None:
