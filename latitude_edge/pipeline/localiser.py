@@ -32,6 +32,7 @@ aligner and the worker thread renders keyframes with torch.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -93,6 +94,7 @@ class PipelineLocaliser:
         self._failures = 0
         self._last_usec = -1
         self._counters: Counter[str] = Counter()
+        self._counters_lock = threading.Lock()  # status() may be called from another thread
         self._last_failure: str | None = None
 
     # -- the Localiser contract ---------------------------------------------------------------
@@ -138,7 +140,7 @@ class PipelineLocaliser:
         """JSON-ready state: ``tracking``, consecutive ``failures``, the capture time of the last
         frame processed (``last_frame_usec``), ``counters``, ``last_failure`` and the tile cache (``tiles``)."""
         return {"tracking": self.tracking, "failures": self._failures, "last_frame_usec": self._last_usec,
-                "counters": dict(self._counters),
+                "counters": self._counters_copy(),
                 "last_failure": self._last_failure, "tiles": self.view.store.stats().to_dict()}
 
     def close(self) -> None:
@@ -147,8 +149,16 @@ class PipelineLocaliser:
 
     # -- internals ----------------------------------------------------------------------------
 
+    def _count(self, key: str) -> None:
+        with self._counters_lock:
+            self._counters[key] += 1
+
+    def _counters_copy(self) -> dict[str, int]:
+        with self._counters_lock:
+            return dict(self._counters)
+
     def _fail(self, reason: str, detail: str) -> None:
-        self._counters["failed_" + reason] += 1
+        self._count("failed_" + reason)
         self._last_failure = f"{reason}: {detail}"
         self._events.event(logging.INFO, "localiser_failed", reason=reason, detail=detail, tracking=self.tracking)
 
@@ -166,17 +176,17 @@ class PipelineLocaliser:
         try:
             keyframe = self._worker.take(self._generation)
         except TilePackError:
-            self._counters["keyframe_tile_errors"] += 1
+            self._count("keyframe_tile_errors")
             self._drop("a tile for the next keyframe cannot be loaded")
             raise
         except Exception as e:  # e.g. no textured patch in the guide frame: keep the old keyframe
-            self._counters["keyframe_errors"] += 1
+            self._count("keyframe_errors")
             self._events.event(logging.WARNING, "keyframe_failed", reason=type(e).__name__, error=str(e))
             self._tracker.request = None
             return
         if keyframe is not None:
             self._tracker.set_keyframe(keyframe)
-            self._counters["keyframes_renewed"] += 1
+            self._count("keyframes_renewed")
 
     def _acquire(self, frame: Frame, control: ProcessControl, t0: float) -> LocalisationResult | None:
         poll = _poller(control)
@@ -189,7 +199,7 @@ class PipelineLocaliser:
             image = prepare_image(frame.image, camera.height, camera.width)
             fix = global_fix(image, camera, prior.c2w_metric, self.view, self.options, poll)
         except Cancelled:
-            self._counters["cancelled"] += 1
+            self._count("cancelled")
             return None
         except FixRejected as e:
             self._fail("fix_" + e.reason, e.detail)
@@ -201,7 +211,7 @@ class PipelineLocaliser:
             self._fail("fix_gate_" + verdict.reason, verdict.detail)
             return None
         self._start_track(frame, fix)
-        self._counters["global_fixes"] += 1
+        self._count("global_fixes")
         return result
 
     def _start_track(self, frame: Frame, fix: GlobalFix) -> None:
@@ -223,7 +233,7 @@ class PipelineLocaliser:
                 self._drop(f"{self._failures} tracking failures in a row")
             return None
         self._failures = 0
-        self._counters["tracked"] += 1
+        self._count("tracked")
         timing = {**{k: 1e3 * v for k, v in out.timings_s.items()}, "total": 1e3 * (time.perf_counter() - t0)}
         return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
 
