@@ -263,3 +263,46 @@ def test_ros_compressed_images_from_rmw_zenoh_and_tile_errors() -> None:
     c = status["counters"]
     assert c["rejected_no_attachment"] == 1 and c["tile_errors"] == 3 and c["localiser_errors"] == 0
     assert status["last_pose"]["mavlink"] == "disabled" and status["state"] == "TRACKING"
+
+
+class _SlowFix(TruthLocaliser):
+    """Every global fix takes ``fix_s`` (reporting progress, as the real pipeline does); tracking is instant."""
+
+    def __init__(self, fix_s: float) -> None:
+        super().__init__()
+        self.fix_s = fix_s
+        self.fixes = 0
+
+    def process(self, frame, control):
+        if not self._tracking:
+            self.fixes += 1
+            deadline = time.monotonic() + self.fix_s
+            while time.monotonic() < deadline and not control.cancelled:
+                control.progress()
+                time.sleep(0.02)
+        return super().process(frame, control)
+
+
+def test_a_global_fix_slower_than_the_frame_timeout_then_tracks() -> None:
+    ap = FakeAutopilot()
+    zport = free_port()
+    cfg = daemon_config(zport, ap.port)  # default [gate] frame_timeout_s = 1 s
+    localiser = _SlowFix(fix_s=1.5)
+    try:
+        with running_daemon(cfg, localiser):
+            session = client_session(zport)
+            try:
+                assert _wait(lambda: bool(_status(session)))
+                Camera(session).stream(3.5, 20.0)
+                status = _status(session)
+            finally:
+                session.close()
+    finally:
+        ap.close()
+    c = status["counters"]
+    assert cfg.gate.frame_timeout_s < localiser.fix_s
+    assert localiser.fixes == 1 and localiser.resets == 0 and c["lost_events"] == 0, (localiser.fixes, c)
+    assert status["state"] == "TRACKING" and c["poses_sent"] >= 10
+    # The fix's own pose is 1.5 s old when it is ready: dropped, never sent with a fresh stamp.
+    assert c["poses_too_late"] == 1
+    assert localiser.seen_usec[0] not in {m.usec for m in ap.messages("VISION_POSITION_ESTIMATE")}

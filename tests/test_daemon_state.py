@@ -53,47 +53,60 @@ def test_gate_reasons() -> None:
 def test_acquire_track_lose_and_reacquire_without_a_jump() -> None:
     t = Tracker(GATE)
     assert t.state is State.ACQUIRING
-    assert not t.on_result(0, None).ok and t.state is State.ACQUIRING  # failures while acquiring never lose
-    assert t.on_result(DT, _result(0.0)).ok and t.state is State.TRACKING
+    assert not t.on_result(0, None, 0).ok and t.state is State.ACQUIRING  # failures while acquiring never lose
+    assert t.on_result(DT, _result(0.0), DT).ok and t.state is State.TRACKING
     t.mark_sent(DT, _result(0.0))
     for k in range(2, 4):
-        assert t.on_result(k * DT, _result(0.5 * (k - 1))).ok
+        assert t.on_result(k * DT, _result(0.5 * (k - 1)), k * DT).ok
         t.mark_sent(k * DT, _result(0.5 * (k - 1)))
-    assert t.on_result(4 * DT, _result(50.0)).reason == "motion"  # an outlier while tracking
+    assert t.on_result(4 * DT, _result(50.0), 4 * DT).reason == "motion"  # an outlier while tracking
     assert t.state is State.TRACKING and t.failures == 1
-    assert t.on_result(5 * DT, None).reason == "no_result"
-    assert t.on_result(6 * DT, _result(residual=1.0)).reason == "residual"
+    assert t.on_result(5 * DT, None, 5 * DT).reason == "no_result"
+    assert t.on_result(6 * DT, _result(residual=1.0), 6 * DT).reason == "residual"
     assert t.state is State.LOST  # lost_after = 3 consecutive failures
     t.begin_frame()
     assert t.state is State.ACQUIRING
     # Re-acquired 0.5 s after the last sent pose, 4 m away: within 1 + 10 * 0.5 m, no reset.
-    assert t.on_result(8 * DT, _result(5.0)).ok
+    assert t.on_result(8 * DT, _result(5.0), 8 * DT).ok
     assert t.state is State.TRACKING and t.reset_counter == 0
 
 
 def test_reacquired_jump_increments_reset_counter_once_and_wraps() -> None:
     t = Tracker(GATE)
     t.reset_counter = 255
-    t.on_result(0, _result(0.0))
+    t.on_result(0, _result(0.0), 0)
     t.mark_sent(0, _result(0.0))
     for k in range(1, 4):
-        t.on_result(k * DT, None)
+        t.on_result(k * DT, None, k * DT)
     assert t.state is State.LOST and t.reset_counter == 255  # losing track alone changes nothing
     t.begin_frame()
-    assert t.on_result(5 * DT, _result(30.0)).ok  # 30 m > 1 + 10 * 0.5 m: the map frame jumped
+    assert t.on_result(5 * DT, _result(30.0), 5 * DT).ok  # 30 m > 1 + 10 * 0.5 m: the map frame jumped
     assert t.reset_counter == 0  # 255 -> 0 counts as one change
     t.mark_sent(5 * DT, _result(30.0))
-    assert t.on_result(6 * DT, _result(30.5)).ok and t.reset_counter == 0  # tracking on: no further change
+    assert t.on_result(6 * DT, _result(30.5), 6 * DT).ok and t.reset_counter == 0  # tracking on: no further change
 
 
 def test_first_fix_never_counts_as_a_reset() -> None:
     t = Tracker(GATE)
-    assert t.on_result(0, _result(1000.0)).ok and t.reset_counter == 0
+    assert t.on_result(0, _result(1000.0), 0).ok and t.reset_counter == 0
 
 
 def test_frame_timeout_loses_track() -> None:
     t = Tracker(GATE)
-    t.on_result(0, _result())
+    t.on_result(0, _result(), 0)
     assert not t.on_idle(400_000) and t.state is State.TRACKING
     assert t.on_idle(600_000) and t.state is State.LOST
     assert not t.on_idle(2_000_000)  # already lost: reported once
+
+
+def test_frame_timeout_counts_from_the_result_not_from_the_capture() -> None:
+    t = Tracker(GATE)
+    # A global fix of the frame captured at 0 comes back 20 s later: the next frames are due now.
+    assert t.on_result(0, _result(), 20_000_000).ok and t.state is State.TRACKING
+    assert not t.on_idle(20_050_000) and t.state is State.TRACKING  # was LOST at once (20 s > 0.5 s)
+    # A slow tracked frame (3 s inside the localiser) that fails is one failure, not a timeout.
+    assert t.on_result(20_100_000, None, 23_100_000).reason == "no_result"
+    assert not t.on_idle(23_150_000) and t.state is State.TRACKING and t.failures == 1
+    # Then no frame at all for longer than frame_timeout_s: LOST.
+    assert not t.on_idle(23_600_000)
+    assert t.on_idle(23_600_001) and t.state is State.LOST

@@ -52,7 +52,7 @@ def _fly(localiser, script) -> list[Step]:
             steps.append(Step(label, truth, result, states.state, states.reset_counter))
             continue
         states.begin_frame()
-        verdict = states.on_result(f.capture_usec, result)
+        verdict = states.on_result(f.capture_usec, result, f.capture_usec)
         if verdict.ok:
             states.mark_sent(f.capture_usec, result)
         elif states.state is State.LOST:

@@ -1,9 +1,9 @@
 """The real pipeline inside the serve loop: scene frames over loopback Zenoh, poses over UDP
 MAVLink to the fake autopilot, status over the queryable.
 
-``[gate] frame_timeout_s`` is raised to 5 s: the daemon measures the frame timeout from the
-capture time of the last accepted frame, so a global fix slower than the timeout (1.2 s here)
-would make it LOST right after the fix (reported to the daemon's owner).
+``[gate] frame_timeout_s`` keeps its default (1 s) although the global fix takes longer (about
+1.2 s here, 20 s on the edge map): the timeout counts from when the localiser hands a result
+back, so the daemon tracks on after the fix instead of declaring LOST.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def test_serve_loop_with_the_pipeline_acquires_then_tracks(scene):
     images = [image_at(c2w) for c2w in PATH]
     zenoh_port, autopilot = free_port(), FakeAutopilot()
     options = {"map": str(scene.map_dir), "regressor": str(scene.regressor), **OPTIONS}
-    cfg = daemon_config(zenoh_port, autopilot.port, frames={"max_age_ms": 3000.0}, gate={"frame_timeout_s": 5.0},
+    cfg = daemon_config(zenoh_port, autopilot.port, frames={"max_age_ms": 3000.0},
                         geo_reference=dict(GEO), localiser={"factory": "latitude_edge.pipeline:build_localiser", "options": options})
     localiser = build_localiser(cfg)
     try:

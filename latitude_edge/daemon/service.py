@@ -2,7 +2,8 @@
 
 One thread does the pipeline (:meth:`Daemon.run`); the MAVLink link and the status queryable
 have their own I/O threads. Per iteration the loop kicks the watchdog (the heartbeat gate),
-takes the newest frame (waiting at most 50 ms), checks the frame timeout and, every
+takes the newest frame (waiting at most 50 ms), checks the frame timeout (counted from when the
+localiser last handed a result back, so a slow global fix is not a missing frame) and, every
 ``status_log_period_s``, logs a status line. Poses are stamped with their frame's capture time
 and dropped, never re-stamped, when they are older than ``max_pose_age_ms`` at send time.
 
@@ -157,7 +158,7 @@ class Daemon:
         if control.cancelled:
             return
         t2 = time.perf_counter()
-        verdict = self._tracker.on_result(frame.capture_usec, result)
+        verdict = self._tracker.on_result(frame.capture_usec, result, self._clock.now_us())
         if not verdict.ok:
             self._count("gate_rejected_" + verdict.reason)
             self._events.event(logging.INFO, "gate_rejected", reason=verdict.reason, detail=verdict.detail, state=self._tracker.state.value)

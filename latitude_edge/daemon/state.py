@@ -6,10 +6,15 @@
   incremented (mod 256): the map-frame estimate jumped. Otherwise it stays unchanged, and it
   never changes merely because tracking was lost.
 - TRACKING: every passing result is sent. ``lost_after`` consecutive failures (gate failures or
-  no result), or ``frame_timeout_s`` without an accepted frame, make it LOST.
+  no result), or ``frame_timeout_s`` without a frame, make it LOST. The frame timeout counts
+  from the moment the last result came back from the localiser (``now_usec`` of
+  :meth:`Tracker.on_result`), not from that frame's capture time: time spent inside
+  ``Localiser.process`` (a global fix can take 20 s on the edge computer) is not "no frame".
+  Stale poses are the sender's business (``[mavlink] max_pose_age_ms``).
 - LOST: nothing is sent; the caller resets the localiser. The next frame starts ACQUIRING.
 
-Pure logic: no I/O, no clocks (times are the frames' capture stamps, microseconds).
+Pure logic: no I/O, no clocks (the caller passes times: capture stamps and the daemon clock,
+both in microseconds on the daemon clock).
 """
 
 from __future__ import annotations
@@ -42,17 +47,20 @@ class Tracker:
         self.failures = 0
         self._last_accepted: PoseStamp | None = None
         self._last_sent: PoseStamp | None = None
+        self._last_result_us: int | None = None
 
     def begin_frame(self) -> None:
         """A frame is about to be processed: LOST moves on to ACQUIRING."""
         if self.state is State.LOST:
             self.state = State.ACQUIRING
 
-    def on_result(self, usec: int, result: LocalisationResult | None) -> Verdict:
-        """Judge the result for the frame captured at ``usec``; returns the verdict (send iff ok).
+    def on_result(self, usec: int, result: LocalisationResult | None, now_usec: int) -> Verdict:
+        """Judge the result for the frame captured at ``usec``, handed back by the localiser at
+        daemon time ``now_usec``; returns the verdict (send iff ok).
 
         After a failed verdict check :attr:`state`: LOST means the localiser must be reset.
         """
+        self._last_result_us = now_usec
         tracking = self.state is State.TRACKING
         verdict = NO_RESULT if result is None else check(result, usec, self._gate, self._last_accepted if tracking else None)
         if not verdict.ok:
@@ -76,9 +84,11 @@ class Tracker:
         self._last_sent = PoseStamp(usec, result.c2w)
 
     def on_idle(self, now_usec: int) -> bool:
-        """Check the frame timeout; returns True when this call made the state LOST."""
-        if self.state is State.TRACKING and self._last_accepted is not None:
-            if now_usec - self._last_accepted.usec > self._gate.frame_timeout_s * 1e6:
+        """Check the frame timeout at daemon time ``now_usec``: TRACKING and no result for more
+        than ``frame_timeout_s`` since the last :meth:`on_result`. Returns True when this call
+        made the state LOST."""
+        if self.state is State.TRACKING and self._last_result_us is not None:
+            if now_usec - self._last_result_us > self._gate.frame_timeout_s * 1e6:
                 self._lose()
                 return True
         return False
