@@ -22,8 +22,9 @@ def _c2w(x: float = 0.0, yaw_deg: float = 0.0) -> np.ndarray:
     return np.concatenate([r, np.array([[x], [0.0], [-50.0]])], 1)
 
 
-def _result(x: float = 0.0, yaw_deg: float = 0.0, residual: float = 0.001, prior: np.ndarray | None = None) -> LocalisationResult:
-    return LocalisationResult(_c2w(x, yaw_deg), None, residual, FixKind.TRACK, prior)
+def _result(x: float = 0.0, yaw_deg: float = 0.0, residual: float = 0.001, prior: np.ndarray | None = None,
+            kind: FixKind = FixKind.TRACK) -> LocalisationResult:
+    return LocalisationResult(_c2w(x, yaw_deg), None, residual, kind, prior)
 
 
 def test_gate_reasons() -> None:
@@ -110,3 +111,40 @@ def test_frame_timeout_counts_from_the_result_not_from_the_capture() -> None:
     # Then no frame at all for longer than frame_timeout_s: LOST.
     assert not t.on_idle(23_600_000)
     assert t.on_idle(23_600_001) and t.state is State.LOST
+
+
+def _tracking_at_origin() -> Tracker:
+    """TRACKING with poses at x = 0 sent at 0 and DT."""
+    t = Tracker(GATE)
+    for k in range(2):
+        assert t.on_result(k * DT, _result(0.0), k * DT).ok
+        t.mark_sent(k * DT, _result(0.0))
+    assert t.state is State.TRACKING
+    return t
+
+
+def test_a_global_fix_while_tracking_is_a_reacquisition_that_jumps() -> None:
+    t = _tracking_at_origin()
+    assert t.on_result(2 * DT, _result(30.0), 2 * DT).reason == "motion"  # a track may not jump
+    assert t.failures == 1 and t.reset_counter == 0
+    # The localiser dropped its track and re-fixed 30 m away (> 1 + 10 * 0.1 m): accepted at once, one reset.
+    assert t.on_result(3 * DT, _result(30.0, prior=_c2w(31.0), kind=FixKind.GLOBAL), 3 * DT).ok
+    assert t.state is State.TRACKING and t.failures == 0 and t.reset_counter == 1
+    t.mark_sent(3 * DT, _result(30.0))
+    assert t.on_result(4 * DT, _result(30.5), 4 * DT).ok and t.reset_counter == 1  # tracking on from the new fix
+    assert t.on_result(5 * DT, _result(0.0), 5 * DT).reason == "motion"  # the old place is now the outlier
+
+
+def test_a_global_fix_while_tracking_without_a_jump_keeps_the_counter() -> None:
+    t = _tracking_at_origin()
+    assert t.on_result(2 * DT, _result(1.5, yaw_deg=3.0, kind=FixKind.GLOBAL), 2 * DT).ok  # within 1 + 10 * 0.1 m
+    assert t.state is State.TRACKING and t.reset_counter == 0
+
+
+def test_a_global_fix_while_tracking_still_passes_the_other_gates() -> None:
+    t = _tracking_at_origin()
+    assert t.on_result(2 * DT, _result(30.0, residual=1.0, kind=FixKind.GLOBAL), 2 * DT).reason == "residual"
+    assert t.on_result(3 * DT, _result(30.0, prior=_c2w(45.0), kind=FixKind.GLOBAL), 3 * DT).reason == "prior"
+    assert t.failures == 2 and t.reset_counter == 0
+    assert t.on_result(4 * DT, _result(30.0, prior=_c2w(45.0), kind=FixKind.GLOBAL), 4 * DT).reason == "prior"
+    assert t.state is State.LOST and t.reset_counter == 0  # lost_after = 3 failures, whatever their kind

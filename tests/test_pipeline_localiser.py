@@ -39,12 +39,12 @@ class Step:
     reset_counter: int
 
 
-def _fly(localiser, script) -> list[Step]:
+def _fly(localiser, script, gate: GateSection = GATE) -> list[Step]:
     """Run ``script`` [(label, k, image, truth)] through ``localiser`` and the daemon's state
-    machine as the serve loop does (LOST -> reset()). The daemon's intake rejects a frame not
-    newer than the last (label ``stale``) before the localiser sees it: here the localiser is
-    asked anyway, and the state machine is not."""
-    states, ctl, steps = DaemonStates(GATE), control(), []
+    machine with ``gate`` as the serve loop does (LOST -> reset()). The daemon's intake rejects
+    a frame not newer than the last (label ``stale``) before the localiser sees it: here the
+    localiser is asked anyway, and the state machine is not."""
+    states, ctl, steps = DaemonStates(gate), control(), []
     for label, k, image, truth in script:
         f = frame(image, k)
         result = localiser.process(f, ctl)
@@ -131,6 +131,27 @@ def test_a_jump_gives_no_pose_then_a_global_fix_and_one_reset(flight):
     assert last.result.kind is FixKind.TRACK and pose_error(last.result.c2w, JUMP[3])[0] < 0.5 and last.reset_counter == 1
     kinds = [s.result.kind for s in steps.values() if s.result is not None]
     assert kinds.count(FixKind.GLOBAL) == 2
+
+
+def test_a_relocalisation_reaches_a_daemon_still_tracking_and_is_one_reset(scene):
+    """The daemon's default ``lost_after`` (5) is above ``failures_before_relocalise`` (2): the
+    re-fix after a jump arrives while the daemon still tracks, and is taken as a re-acquisition."""
+    gate = GateSection()
+    assert gate.lost_after > 2
+    localiser = build_localiser(scene.config())
+    script = [(f"path{k}", k, image_at(PATH[k]), PATH[k]) for k in range(3)]
+    script += [(f"jump{j}", 3 + j, image_at(c2w), c2w) for j, c2w in enumerate(JUMP)]
+    try:
+        steps = {s.label: s for s in _fly(localiser, script, gate)}
+    finally:
+        localiser.close()
+    assert steps["jump0"].result is None and steps["jump1"].result is None
+    assert steps["jump1"].state is State.TRACKING and steps["jump1"].reset_counter == 0
+    refix = steps["jump2"]
+    assert refix.result.kind is FixKind.GLOBAL and pose_error(refix.result.c2w, JUMP[2])[0] < 0.3
+    assert refix.state is State.TRACKING and refix.reset_counter == 1  # accepted at once, one reset
+    last = steps["jump3"]
+    assert last.result.kind is FixKind.TRACK and last.state is State.TRACKING and last.reset_counter == 1
 
 
 def test_garbage_while_acquiring_gives_no_pose(scene):

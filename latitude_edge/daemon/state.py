@@ -5,12 +5,15 @@
   the fix lies beyond the motion bound from the last *sent* pose, ``reset_counter`` is
   incremented (mod 256): the map-frame estimate jumped. Otherwise it stays unchanged, and it
   never changes merely because tracking was lost.
-- TRACKING: every passing result is sent. ``lost_after`` consecutive failures (gate failures or
-  no result), or ``frame_timeout_s`` without a frame, make it LOST. The frame timeout counts
-  from the moment the last result came back from the localiser (``now_usec`` of
-  :meth:`Tracker.on_result`), not from that frame's capture time: time spent inside
-  ``Localiser.process`` (a global fix can take 20 s on the edge computer) is not "no frame".
-  Stale poses are the sender's business (``[mavlink] max_pose_age_ms``).
+- TRACKING: every passing result is sent. A ``FixKind.GLOBAL`` result (the localiser dropped
+  its track and made a new fix) is a re-acquisition: gated without the motion check, and
+  ``reset_counter`` is incremented as above when it lies beyond the motion bound from the last
+  sent pose. ``lost_after`` consecutive failures (gate failures or no result), or
+  ``frame_timeout_s`` without a frame, make it LOST. The frame timeout counts from the moment
+  the last result came back from the localiser (``now_usec`` of :meth:`Tracker.on_result`),
+  not from that frame's capture time: time spent inside ``Localiser.process`` (a global fix
+  can take 20 s on the edge computer) is not "no frame". Stale poses are the sender's
+  business (``[mavlink] max_pose_age_ms``).
 - LOST: nothing is sent; the caller resets the localiser. The next frame starts ACQUIRING.
 
 Pure logic: no I/O, no clocks (the caller passes times: capture stamps and the daemon clock,
@@ -22,7 +25,7 @@ from __future__ import annotations
 import enum
 
 from ..config import GateSection
-from .localiser import LocalisationResult
+from .localiser import FixKind, LocalisationResult
 from .quality import PoseStamp, Verdict, check, motion_bound, pose_distance
 
 
@@ -62,14 +65,16 @@ class Tracker:
         """
         self._last_result_us = now_usec
         tracking = self.state is State.TRACKING
-        verdict = NO_RESULT if result is None else check(result, usec, self._gate, self._last_accepted if tracking else None)
+        # Only a track continues the accepted pose (motion-gated); a GLOBAL fix is a (re-)acquisition.
+        continuous = tracking and result is not None and result.kind is FixKind.TRACK
+        verdict = NO_RESULT if result is None else check(result, usec, self._gate, self._last_accepted if continuous else None)
         if not verdict.ok:
             if tracking:
                 self.failures += 1
                 if self.failures >= self._gate.lost_after:
                     self._lose()
             return verdict
-        if not tracking and self._last_sent is not None:
+        if not continuous and self._last_sent is not None:
             dist, ang = pose_distance(result.c2w, self._last_sent.c2w)
             max_m, max_deg = motion_bound(self._gate, (usec - self._last_sent.usec) * 1e-6)
             if dist > max_m or ang > max_deg:

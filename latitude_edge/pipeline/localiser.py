@@ -16,9 +16,10 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   rendered on the :class:`~.keyframes.KeyframeWorker` thread and installed at the start of a
   later frame.
 
-The daemon decides resets: a GLOBAL result while it is ACQUIRING again that lies beyond its
-motion bound from the last sent pose increments ``reset_counter``; while it is still TRACKING
-such a jump fails its motion gate until it declares LOST and calls :meth:`reset`.
+The daemon decides resets: a GLOBAL result is a re-acquisition, whether the daemon is
+ACQUIRING again or still TRACKING (its ``lost_after`` above ``failures_before_relocalise``); it
+skips the motion gate and, when it lies beyond the motion bound from the last sent pose,
+increments ``reset_counter``.
 
 Frames: poses are metric DRB c2w (3, 4); covariances (6, 6) of ``(dp, dw)`` in DRB axes
 (metres, radians); times in microseconds (the frames' capture stamps). A frame not newer than
