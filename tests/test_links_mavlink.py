@@ -17,6 +17,7 @@ from latitude_edge.config import MavlinkSection
 from latitude_edge.daemon.eventlog import EventLog
 from latitude_edge.frames import GeoReference
 from latitude_edge.links import mavlink_out
+from latitude_edge.links.autopilot_boot import BootClockWatch
 from latitude_edge.links.clock import Clock
 from latitude_edge.links.mavlink_out import URT_DIAGONAL, MavlinkLink, VisionPose, covariance_to_urt
 from latitude_edge.links.mavlink_transport import parse_connection
@@ -308,3 +309,74 @@ def test_close_stops_the_io_thread_and_its_heartbeats() -> None:
     time.sleep(1.2)
     ap.close()
     assert len(ap.messages("HEARTBEAT")) == n
+
+
+def test_boot_clock_watch() -> None:
+    watch = BootClockWatch(tolerance_ms=1000)
+    assert not watch.observe(60_000) and not watch.observe(60_100)
+    assert not watch.observe(59_200)  # reordered or stamped a little earlier: within the tolerance
+    assert watch.observe(800) and watch.last_ms == 800  # the count restarted: a reboot
+    assert not watch.observe(900)  # the new boot is the reference now
+    watch.forget()
+    assert not watch.observe(10)  # a new connection starts afresh
+    with pytest.raises(ValueError, match="tolerance_ms"):
+        BootClockWatch(-1)
+
+
+class _BootingAutopilot:
+    """A UDP autopilot (1, 1) streaming HEARTBEAT and ATTITUDE every 50 ms and acknowledging origins;
+    a gimbal (1, 154) with its own, younger boot clock streams ATTITUDE too."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.gimbal = mavlink2.MAVLink(None, srcSystem=1, srcComponent=154)
+        self.parser = mavlink2.MAVLink(None)
+        self.peer: tuple[str, int] | None = None
+        self.boot_ms = 60_000  # up for a minute when the daemon starts
+        self.origins = 0
+
+    def serve(self, seconds: float, until=lambda: False) -> None:
+        deadline = time.monotonic() + seconds
+        next_send = 0.0
+        while time.monotonic() < deadline and not until():
+            if select.select([self.sock], [], [], 0.01)[0]:
+                data, self.peer = self.sock.recvfrom(65535)
+                for m in self.parser.parse_buffer(data) or ():
+                    if m.get_type() == "SET_GPS_GLOBAL_ORIGIN":
+                        self.origins += 1
+                        self.send(self.mav.gps_global_origin_encode(m.latitude, m.longitude, m.altitude, m.time_usec))
+            if time.monotonic() >= next_send:
+                next_send = time.monotonic() + 0.05
+                self.boot_ms += 50
+                self.send(self.mav.heartbeat_encode(2, 3, 0, 0, 4))
+                self.send(self.mav.attitude_encode(self.boot_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+                self.send(self.gimbal.attitude_encode(self.boot_ms % 700, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), self.gimbal)
+
+    def send(self, msg: mavlink2.MAVLink_message, mav: mavlink2.MAVLink | None = None) -> None:
+        mav = mav or self.mav
+        if self.peer is not None:
+            self.sock.sendto(msg.pack(mav), self.peer)
+            mav.seq = (mav.seq + 1) % 256
+
+
+def test_a_reboot_shorter_than_the_link_timeout_gets_the_origin_again() -> None:
+    ap = _BootingAutopilot()
+    link = _link(f"udpout:127.0.0.1:{ap.port}")  # link_timeout_s = 3 s
+    link.start()
+    try:
+        ap.serve(5.0, until=lambda: link.snapshot()["origin"] == "acked")
+        assert ap.origins == 1 and link.snapshot()["origin"] == "acked"
+        ap.serve(0.5)  # the gimbal's clock wraps every 0.7 s: another component's, ignored
+        assert link.snapshot()["autopilot_reboots"] == 0 and ap.origins == 1
+        time.sleep(0.5)  # the reboot: silent for far less than link_timeout_s ...
+        ap.boot_ms = 300  # ... and the boot clock starts again
+        ap.serve(5.0, until=lambda: ap.origins == 2 and link.snapshot()["origin"] == "acked")
+        snap = link.snapshot()
+        assert snap["autopilot_reboots"] == 1 and ap.origins == 2 and snap["origin"] == "acked"
+        assert snap["link_losses"] == 0  # the link never timed out
+    finally:
+        link.close()
+        ap.sock.close()

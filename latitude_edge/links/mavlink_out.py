@@ -14,7 +14,10 @@ What goes out, and the rules it keeps (``docs/daemon.md``; the autopilot notes' 
 - HEARTBEAT at 1 Hz, ``MAV_TYPE_ONBOARD_CONTROLLER`` / ``MAV_AUTOPILOT_INVALID``, sent from the
   I/O thread only while ``pipeline_alive()`` says the pipeline makes progress.
 - SET_GPS_GLOBAL_ORIGIN from the map geo-reference once the autopilot is heard, repeated every
-  2 s (at most 5 times per connection) until GPS_GLOBAL_ORIGIN comes back.
+  2 s (at most 5 times per connection) until GPS_GLOBAL_ORIGIN comes back; all of that again
+  after an autopilot reboot, which a reconnect or the autopilot's ``time_boot_ms`` going
+  backwards reveals (:mod:`.autopilot_boot`: a reboot shorter than ``link_timeout_s`` keeps the
+  link up, and the rebooted autopilot has no origin).
 - TIMESYNC requests (``tc1 == 0``) are answered at once with ``tc1`` = the daemon clock in ns
   (the clock behind ``usec``), ``ts1`` echoed, addressed to the requester.
 - Link loss (transport error, EOF, or no autopilot HEARTBEAT for ``link_timeout_s`` after one
@@ -44,6 +47,7 @@ from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 from ..config import MavlinkSection  # noqa: E402
 from ..daemon.eventlog import EventLog  # noqa: E402
 from ..frames import GeoReference  # noqa: E402
+from .autopilot_boot import BootClockWatch  # noqa: E402
 from .clock import Clock  # noqa: E402
 from .mavlink_transport import LinkDown, Transport, open_transport, parse_connection  # noqa: E402
 
@@ -129,6 +133,8 @@ class MavlinkLink:
         self._last_pose_usec = -1
         self._last_pose_mono = -math.inf
         self._autopilot_seen_mono: float | None = None
+        self._boot_clock = BootClockWatch()
+        self._autopilot_reboots = 0
         self._origin_state = "pending"
         self._origin_tries = 0
         self._origin_last_mono = -math.inf
@@ -193,6 +199,7 @@ class MavlinkLink:
                 "autopilot_heartbeat_age_s": None if seen is None else round(time.monotonic() - seen, 3),
                 "reconnects": max(self._opens - 1, 0),
                 "link_losses": self._link_losses,
+                "autopilot_reboots": self._autopilot_reboots,
                 "origin": self._origin_state,
                 "sent": dict(self._sent),
                 "dropped": dict(self._dropped),
@@ -234,6 +241,7 @@ class MavlinkLink:
             self._broken = None
             self._parser = self._new_parser()
             self._autopilot_seen_mono = None
+            self._boot_clock.forget()
             self._origin_state = "pending"
             self._origin_tries = 0
             self._opens += 1
@@ -288,6 +296,11 @@ class MavlinkLink:
                 self._on_message(kind, msg, self._clock.now_us())
             except Exception as e:  # a consumer's bug must not stop the link
                 self._events.event(logging.ERROR, "mavlink_listener_error", reason=type(e).__name__, error=str(e))
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is not None and (src, msg.get_srcComponent()) == (self._cfg.target_system, self._cfg.target_component):
+            previous_ms = self._boot_clock.last_ms
+            if self._boot_clock.observe(boot_ms):
+                self._autopilot_rebooted(previous_ms, boot_ms)
         if kind == "HEARTBEAT" and src == self._cfg.target_system and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID:
             if self._autopilot_seen_mono is None:
                 self._events.event(logging.INFO, "mavlink_autopilot_seen", sysid=src, compid=msg.get_srcComponent())
@@ -297,6 +310,15 @@ class MavlinkLink:
                 self._count(self._sent, "TIMESYNC")
         elif kind == "GPS_GLOBAL_ORIGIN" and src == self._cfg.target_system:
             self._check_origin(msg)
+
+    def _autopilot_rebooted(self, previous_ms: int, boot_ms: int) -> None:
+        """The autopilot rebooted without the link timing out: it has no origin any more."""
+        with self._lock:
+            self._autopilot_reboots += 1
+            self._origin_state = "pending"
+            self._origin_tries = 0
+            self._origin_last_mono = -math.inf
+        self._events.event(logging.WARNING, "mavlink_autopilot_rebooted", previous_time_boot_ms=previous_ms, time_boot_ms=boot_ms)
 
     def _check_origin(self, msg: mavlink2.MAVLink_message) -> None:
         lat, lon, alt = self._origin

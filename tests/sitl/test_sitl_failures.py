@@ -65,12 +65,19 @@ def test_autopilot_restart(city) -> None:
     assert f.status["mavlink"]["link_losses"] >= 1 and f.status["mavlink"]["origin"] == "acked"
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: a reboot shorter than [mavlink] link_timeout_s goes unnoticed by the "
-                   "daemon, which then never re-sends SET_GPS_GLOBAL_ORIGIN; the rebooted autopilot fuses nothing (rule 21)")
 def test_quick_autopilot_reboot_gets_the_origin_again(city) -> None:
+    # Down for 1 s, less than [mavlink] link_timeout_s (3 s): the link stays up, and the daemon
+    # sees the reboot in the autopilot's ATTITUDE time_boot_ms going backwards (rule 21).
     f = flight(city, 8.0, Faults(autopilot_restarts=((3.0, 1.0),)))
-    emu = f.record.emulator
-    assert [b for b, _ in emu.origins] == [0, 1] and _violations(f.record) == []
+    r, emu = f.record, f.record.emulator
+    assert _violations(r) == []
+    assert emu.boots == 2 and [b for b, _ in emu.origins] == [0, 1]
+    mav = f.status["mavlink"]
+    assert mav["autopilot_reboots"] == 1 and mav["link_losses"] == 0 and mav["origin"] == "acked"
+    after = [v for v in emu.vpe if v.boot == 1]
+    assert any(v.outcome == "fused" for v in after), sorted({v.outcome for v in after})  # it fuses again
+    late = [e.position_error_m for e in emu.estimates if e.boot == 1 and _t(r, e.t_us) > 6.0]
+    assert late and max(late) < 1.0
 
 
 def test_frame_burst_with_garbage(city) -> None:
