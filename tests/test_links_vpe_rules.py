@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from latitude_edge.geometry import euler321_to_matrix
 from latitude_edge.links.mavlink_out import covariance_to_urt
-from latitude_edge.sim.vpe_rules import JitterCorrection, Truth, VpeRuleChecker, VpeRuleParams
+from latitude_edge.sim.vpe_rules import JitterCorrection, Truth, VpeRuleChecker, VpeRuleParams, ardupilot_noise
 
 T0 = 1_800_000_000_000_000  # UNIX microseconds
 COV = covariance_to_urt(np.diag([0.04, 0.04, 0.09, 1e-4, 1e-4, 4e-4]))
@@ -86,6 +86,8 @@ def test_a_clean_stream_passes_and_reports_ardupilot_and_px4_values() -> None:
     assert report.ardupilot_pos_err_m[0] == pytest.approx(math.cbrt(0.04**2 * 2 + 0.09**2), rel=1e-5)
     assert report.ardupilot_ang_err_rad[0] == pytest.approx(0.2)
     assert report.px4_min_position_variance == pytest.approx(0.04, rel=1e-5)
+    # The report and the emulator's fusion use one formula (float32 on the wire, hence approx).
+    assert (report.ardupilot_pos_err_m[0], report.ardupilot_ang_err_rad[0]) == pytest.approx(ardupilot_noise(COV, 0.2, 0.2), rel=1e-5)
 
 
 def test_framing_and_decoding() -> None:

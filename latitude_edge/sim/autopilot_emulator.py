@@ -16,9 +16,8 @@ learns the sender's address from its datagrams and plays a copter's flight contr
   while a pose arrived within ``health_timeout_ms`` (300 ms); no fusion before the origin is
   set; NaN positions dropped; the time is ArduPilot's ``JitterCorrection(500 ms, 100)`` of
   ``usec`` minus ``VISO_DELAY_MS`` (``rules.latency_min_ms``) minus half a filter step; samples
-  less than 20 ms after the last fused one are dropped; the noise is
-  ``posErr = clamp(cbrt(c0^2 + c6^2 + c11^2), VISO_POS_M_NSE, 100)`` then ``clamp(., 0.01, 10)``,
-  the yaw noise ``max(clamp(cbrt(c15^2 + c18^2 + c20^2), VISO_YAW_M_NSE, 1.5), 5 deg)``; a
+  less than 20 ms after the last fused one are dropped; the noise is ArduPilot's posErr/angErr
+  (:func:`~.vpe_rules.ardupilot_noise`, shared with the checker's report); a
   ``reset_counter`` change snaps the filter to the pose; ``viso_pos_body_m`` (VISO_POS_*) is
   subtracted, rotated by the vehicle attitude, before fusion.
 
@@ -48,10 +47,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 from .emulator_ekf import FilterParams, NavFilter, heading_error_deg, wrap_angle
 from .sim_clock import SimClock
 from .vehicle import Trajectory
-from .vpe_rules import JitterCorrection, Truth, Violation, VpeReport, VpeRuleChecker, VpeRuleParams
+from .vpe_rules import (URT_DIAGONAL, JitterCorrection, Truth, Violation, VpeReport, VpeRuleChecker, VpeRuleParams,
+                        ardupilot_noise)
 
-_URT_DIAGONAL = (0, 6, 11, 15, 18, 20)
-_MIN_YAW_SIGMA_RAD = math.radians(5.0)
 _MAX_DATAGRAM = 65535
 
 
@@ -136,21 +134,6 @@ class EmulatorReport:
     estimates: list[EstimateRecord]
     origins: list[tuple[int, tuple[int, int, int]]]
     boots: int
-
-
-def ardupilot_noise(cov: list[float], pos_floor_m: float, yaw_floor_rad: float) -> tuple[float, float]:
-    """EKF3's position sigma (m) and yaw sigma (rad) for a VPE covariance (21 floats; NaN when unusable)."""
-    if math.isnan(cov[0]):
-        pos_err, ang_err = 0.0, 0.0
-    else:
-        d = [cov[i] for i in _URT_DIAGONAL]
-        pos_err = math.cbrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
-        ang_err = math.cbrt(d[3] ** 2 + d[4] ** 2 + d[5] ** 2)
-    if math.isnan(pos_err) or math.isnan(ang_err):
-        return math.nan, math.nan
-    pos_err = min(max(pos_err, pos_floor_m), 100.0)
-    ang_err = min(max(ang_err, yaw_floor_rad), 1.5)
-    return min(max(pos_err, 0.01), 10.0), max(ang_err, _MIN_YAW_SIGMA_RAD)
 
 
 class _Boot:
@@ -347,7 +330,7 @@ class AutopilotEmulator:
             err_m = float(np.linalg.norm(position - truth.position_ned_m))
             err_yaw = heading_error_deg(float(msg.yaw), truth.r_ned_body)
         self._vpe.append(VpeRecord(b.index, msg.usec, arrival, tuple(position.tolist()), tuple(rpy.tolist()),
-                                   tuple(cov[i] for i in _URT_DIAGONAL), msg.reset_counter, outcome, err_m, err_yaw))
+                                   tuple(cov[i] for i in URT_DIAGONAL), msg.reset_counter, outcome, err_m, err_yaw))
         self._update_health(b, arrival)
 
     def _fuse(self, b: _Boot, usec: int, corrected_us: int, position: np.ndarray, yaw: float, cov: list[float], reset_counter: int) -> str:

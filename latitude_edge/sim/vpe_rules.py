@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,7 +41,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from ..geometry import euler321_to_matrix, geodesic_angle
 
-_DIAGONAL = (0, 6, 11, 15, 18, 20)  # xx, yy, zz, roll, pitch, yaw in the 21-float upper-right triangle
+#: xx, yy, zz, roll, pitch, yaw in the 21-float upper-right triangle of a VPE covariance.
+URT_DIAGONAL = (0, 6, 11, 15, 18, 20)
+_MIN_YAW_SIGMA_RAD = math.radians(5.0)
 _UNIX_MIN_US = 10**15  # ~2001-09 in UNIX microseconds; boot times stay far below
 _STX_V1, _STX_V2 = 0xFE, 0xFD
 
@@ -79,6 +81,28 @@ class VpeRuleParams:
     ekf2_evp_noise_m: float = 0.1
     require_origin: bool = True
     expected_origin: tuple[int, int, int] | None = None
+
+
+def ardupilot_noise(cov: Sequence[float], pos_floor_m: float, yaw_floor_rad: float) -> tuple[float, float]:
+    """EKF3's position sigma (m) and yaw sigma (rad) for a VPE ``cov`` (21 floats, URT).
+
+    ArduPilot's ``posErr = clamp(cbrt(c0^2 + c6^2 + c11^2), VISO_POS_M_NSE, 100)``, fused as
+    ``clamp(posErr, 0.01, 10)``; ``angErr = clamp(cbrt(c15^2 + c18^2 + c20^2), VISO_YAW_M_NSE,
+    1.5)``, the yaw sigma ``max(angErr, 5 deg)``. ``cov[0]`` NaN (unknown) counts as zeros, so
+    both sit at their floors (``pos_floor_m``, ``yaw_floor_rad``); a NaN among the other
+    diagonals gives ``(nan, nan)`` (unusable).
+    """
+    if math.isnan(cov[0]):
+        pos_err, ang_err = 0.0, 0.0
+    else:
+        d = [cov[i] for i in URT_DIAGONAL]
+        pos_err = math.cbrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+        ang_err = math.cbrt(d[3] ** 2 + d[4] ** 2 + d[5] ** 2)
+    if math.isnan(pos_err) or math.isnan(ang_err):
+        return math.nan, math.nan
+    pos_err = min(max(pos_err, pos_floor_m), 100.0)
+    ang_err = min(max(ang_err, yaw_floor_rad), 1.5)
+    return min(max(pos_err, 0.01), 10.0), max(ang_err, _MIN_YAW_SIGMA_RAD)
 
 
 @dataclass(frozen=True)
@@ -392,15 +416,14 @@ class VpeRuleChecker:
             return
         if math.isnan(cov[0]):
             return  # unknown, as MAVLink allows
-        diag = [cov[i] for i in _DIAGONAL]
+        diag = [cov[i] for i in URT_DIAGONAL]
         if not all(math.isfinite(d) and d > 0 for d in diag):
             what = "all zero (claims perfect certainty)" if not any(cov) else f"diagonal {diag}"
             self._violate(14, f"covariance {what}: every variance must be finite and > 0 when cov[0] is set", arrival_us)
             return
-        pos_err = min(max(math.cbrt(diag[0] ** 2 + diag[1] ** 2 + diag[2] ** 2), p.viso_pos_m_nse), 100.0)
-        ang_err = min(max(math.cbrt(diag[3] ** 2 + diag[4] ** 2 + diag[5] ** 2), p.viso_yaw_m_nse), 1.5)
-        self._stats.pos_err.append(min(max(pos_err, 0.01), 10.0))
-        self._stats.ang_err.append(max(ang_err, math.radians(5)))
+        pos_sigma, yaw_sigma = ardupilot_noise(cov, p.viso_pos_m_nse, p.viso_yaw_m_nse)
+        self._stats.pos_err.append(pos_sigma)
+        self._stats.ang_err.append(yaw_sigma)
         self._stats.px4_var.append(min(max(d, p.ekf2_evp_noise_m ** 2, 0.01 ** 2) for d in diag[:3]))
 
     def _check_reset(self, prev: _Pose, pose: _Pose) -> None:

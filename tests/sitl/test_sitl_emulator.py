@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from latitude_edge.links.clock import Clock
-from latitude_edge.sim.autopilot_emulator import AutopilotEmulator, EmulatorParams, ardupilot_noise
+from latitude_edge.sim.autopilot_emulator import AutopilotEmulator, EmulatorParams
 from latitude_edge.sim.mission import mission
 from latitude_edge.sim.sim_clock import SimClock
 from latitude_edge.sim.vehicle import fly
-from latitude_edge.sim.vpe_rules import VpeRuleParams
+from latitude_edge.sim.vpe_rules import VpeRuleParams, ardupilot_noise
 from sitl_helpers import GOOD_COVARIANCE, ORIGIN_E7_MM, VpeSender, urt, vehicle_truth
 
 PERIOD_S = 0.05
