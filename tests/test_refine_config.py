@@ -25,6 +25,17 @@ def test_overrides_and_round_trip():
     assert RefineConfig.from_dict(c.to_dict()) == c
 
 
+def test_with_steps_caps_the_step_dependent_settings():
+    edge = preset("edge", min_steps=30)
+    short = edge.with_steps(4)
+    assert (short.steps, short.min_steps, short.band_update_every) == (4, 4, 4)
+    assert short.replace(steps=edge.steps, min_steps=30, band_update_every=edge.band_update_every) == edge  # nothing else changed
+    long = edge.with_steps(1000)
+    assert (long.steps, long.min_steps, long.band_update_every) == (1000, 30, edge.band_update_every)
+    with pytest.raises(ValueError, match="refine.steps"):
+        edge.with_steps(0)
+
+
 @pytest.mark.parametrize("key, value, message", [
     ("steps", 0, "refine.steps"),
     ("lr", -1.0, "refine.lr"),

@@ -126,10 +126,7 @@ def _refine_config(args: argparse.Namespace):
     if args.preset not in PRESETS:
         raise UserError(f"--preset: expected one of {sorted(PRESETS)}, got {args.preset!r}")
     base = preset(args.preset)
-    if args.steps is None:
-        return base
-    return base.replace(steps=args.steps, min_steps=min(base.min_steps, args.steps),
-                        band_update_every=min(base.band_update_every, args.steps))
+    return base if args.steps is None else base.with_steps(args.steps)
 
 
 def _refine_vs_track(args: argparse.Namespace) -> dict[str, Any]:

@@ -82,7 +82,7 @@ def _base_config(name: str, quick: bool, steps: int | None) -> RefineConfig:
     base = preset(name)
     if steps is None:
         steps = min(base.steps, QUICK_STEPS) if quick else base.steps
-    return base.replace(steps=steps, min_steps=min(base.min_steps, steps), band_update_every=min(base.band_update_every, steps))
+    return base.with_steps(steps)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -136,6 +136,12 @@ class RefineConfig:
         """A copy with ``changes`` applied (validated)."""
         return dataclasses.replace(self, **changes)
 
+    def with_steps(self, steps: int) -> "RefineConfig":
+        """A copy with a budget of ``steps`` Adam steps; ``min_steps`` and ``band_update_every``
+        are capped at it, so a short budget stays valid (the TDLF schedule still updates)."""
+        return self.replace(steps=steps, min_steps=min(self.min_steps, steps),
+                            band_update_every=min(self.band_update_every, steps))
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
         return dataclasses.asdict(self)
