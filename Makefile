@@ -6,6 +6,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= out
+RUNS ?= runs
+DEMO := latitude_edge/assets/demo
 
 .PHONY: venv test demo demo-assets clean
 
@@ -21,8 +23,30 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	$(BIN)/python -m pytest -q --durations=15
 
+# The demo flies the embedded default (latitude_edge/assets/demo/). Until those assets are built
+# (make demo-assets), it renders the seed-0 synthetic-city survey instead and says where.
 demo: $(STAMP)
-	$(BIN)/latitude-edge demo --report $(OUT)/demo
+	@if [ -f $(DEMO)/manifest ]; then \
+	  $(BIN)/latitude-edge demo --report $(OUT)/demo; \
+	else \
+	  echo "demo assets are not built yet ($(DEMO)/manifest missing; see make demo-assets):"; \
+	  echo "rendering the seed-0 synthetic-city survey instead"; \
+	  rm -rf $(OUT)/survey-seed0 && $(BIN)/latitude-export synth --seed 0 --preset default --out $(OUT)/survey-seed0; \
+	fi
+
+# Rebuilds the demo map from scratch: survey, test flight, Mega-NeRF cells (edge profile), tile pack.
+# The training settings are the ones the committed map was built with (docs/results/demo-map/).
+demo-assets: $(STAMP)
+	rm -rf $(RUNS)/survey-seed0 $(RUNS)/testflight-seed0 $(RUNS)/demo-map-ckpt $(DEMO)/map
+	$(BIN)/latitude-export synth --seed 0 --preset default --out $(RUNS)/survey-seed0
+	$(BIN)/latitude-export synth --seed 0 --preset default --kind test-flight --like $(RUNS)/survey-seed0 --out $(RUNS)/testflight-seed0
+	$(BIN)/latitude-export train-nerf --data $(RUNS)/survey-seed0 --grid 2 2 --profile edge --out $(RUNS)/demo-map-ckpt \
+	  --iterations 6000 --batch-rays 512 --lr 5e-3 --depth-guided 8 8 --bf16 --pixels-per-image 30000 \
+	  --assign-samples 64 --threads 1 --eval-every 500 --checkpoint-every 1000 --samples 64 64
+	$(BIN)/latitude-export pack --checkpoint $(RUNS)/demo-map-ckpt --out $(DEMO)/map --tile-size 200
+	mkdir -p docs/results/demo-map
+	cp $(RUNS)/demo-map-ckpt/report.md $(RUNS)/demo-map-ckpt/report.json $(RUNS)/demo-map-ckpt/val_views.png \
+	  $(RUNS)/demo-map-ckpt/curves.png docs/results/demo-map/
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache
