@@ -5,7 +5,9 @@ import io
 import numpy as np
 import pytest
 
+from latitude_edge.camera import PinholeCamera
 from latitude_edge.dataset import load_dataset
+from latitude_edge.evaluation.images import undistort_image
 from latitude_edge.evaluation.plan import ALPHA0S, plan_trials
 from latitude_edge.evaluation.runner import STOP_PRIOR, TrialRunner, trial_config
 from latitude_edge.maps.tile_pack import load_map
@@ -25,6 +27,22 @@ def scene(tmp_path_factory):
     images = {r.name: dataset.load_rgb(r) for r in dataset.split("test")}
     truths = {r.name: r.c2w_metric for r in dataset.split("test")}
     return dataset, renderer, OffsetPrior(images, truths, OFFSET)
+
+
+def test_undistort_image_moves_pixels_to_their_ideal_place():
+    distorted = PinholeCamera(64, 48, 50.0, 50.0, 32.0, 24.0, (-0.25, 0.05, 0.002, -0.001))
+    width, height = distorted.width, distorted.height
+    u_raw = (np.arange(width) + 0.5) / width  # a horizontal ramp: the value is the raw pixel centre u / W
+    raw = np.repeat(np.repeat(u_raw[None, :, None], height, 0), 3, 2).astype(np.float32)
+    image, ideal = undistort_image(raw, distorted)
+    assert ideal == PinholeCamera(64, 48, 50.0, 50.0, 32.0, 24.0) and image.dtype == np.float32
+    v, u = np.mgrid[8:40, 8:56]
+    uv = np.stack([u.ravel() + 0.5, v.ravel() + 0.5], 1)  # ideal pixel centres away from the border
+    expected = distorted.distort_points(uv)[:, 0] / width  # where each ideal pixel was in the raw image
+    assert np.abs(image[v.ravel(), u.ravel(), 0] - expected).max() < 1e-3
+    assert np.abs(image[..., 0] - raw[..., 0]).max() > 0.02  # it did move pixels
+    same, camera = undistort_image(raw, ideal)
+    assert same is raw and camera is ideal  # no distortion: untouched
 
 
 def test_plan_pairs_methods_on_one_start_and_names_every_trial():

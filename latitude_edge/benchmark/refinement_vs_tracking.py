@@ -30,12 +30,12 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, TextIO
 
-import cv2
 import numpy as np
 import torch
 
 from ..camera import PinholeCamera
 from ..dataset import Dataset, ImageRecord
+from ..evaluation.images import undistort_image
 from ..evaluation.perturbation import perturb_pose
 from ..evaluation.plan import OURS
 from ..nerf.config import FieldConfig, SamplingConfig
@@ -90,17 +90,14 @@ class _TimedSource:
 
 
 def frame_images(dataset: Dataset, records: list[ImageRecord]) -> tuple[list[np.ndarray], PinholeCamera]:
-    """float32 (H, W, 3) images in [0, 1] of ``records`` (undistorted with ``cv2.remap`` when the
-    camera has distortion) and their common ideal pinhole camera; all must share one camera."""
+    """float32 (H, W, 3) images in [0, 1] of ``records`` (undistorted as the evaluation does,
+    :func:`~latitude_edge.evaluation.images.undistort_image`) and their common ideal pinhole
+    camera; all must share one camera."""
     camera = records[0].camera
     if any(r.camera != camera for r in records):
         raise ValueError(f"{dataset.root}: the frames do not share one camera; tracking needs a single calibration")
-    images = [dataset.load_rgb(r) for r in records]
-    if camera.has_distortion:
-        maps = camera.undistort_maps()
-        images = [np.clip(cv2.remap(im, *maps, cv2.INTER_LINEAR), 0.0, 1.0) for im in images]
-        camera = PinholeCamera(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy)
-    return images, camera
+    undistorted = [undistort_image(dataset.load_rgb(r), camera) for r in records]
+    return [image for image, _ in undistorted], undistorted[0][1]
 
 
 def run_refine_vs_track(dataset: Dataset, renderer: MapRenderer, split: str, settings: RefineVsTrackSettings,

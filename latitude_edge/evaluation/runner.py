@@ -15,7 +15,6 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Protocol, TextIO
 
-import cv2
 import numpy as np
 
 from ..camera import PinholeCamera
@@ -23,6 +22,7 @@ from ..dataset import Dataset
 from ..nerf.renderer import MapRenderer
 from ..prior import PriorEstimate
 from ..refine import RefineConfig, RefineResult, method_config, pose_errors, refine_pose
+from .images import UNDISTORT_NOTE, undistort_image
 from .perturbation import perturb_pose
 from .plan import TrialSpec
 from .records import ErrorCurve, TrialRecord
@@ -106,12 +106,8 @@ class TrialRunner:
         """float32 (H, W, 3) RGB in [0, 1], its undistorted camera, and notes."""
         if name not in self._images:
             record = self.dataset.record(name)
-            rgb, camera, notes = self.dataset.load_rgb(record), record.camera, []
-            if camera.has_distortion:
-                rgb = np.clip(cv2.remap(rgb, *camera.undistort_maps(), cv2.INTER_LINEAR), 0.0, 1.0)
-                camera = PinholeCamera(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy)
-                notes.append("image undistorted (cv2.remap, bilinear) before refinement")
-            self._images[name] = (rgb, camera, notes)
+            rgb, camera = undistort_image(self.dataset.load_rgb(record), record.camera)
+            self._images[name] = (rgb, camera, [UNDISTORT_NOTE] if record.camera.has_distortion else [])
         return self._images[name]
 
     def _prior_pose(self, name: str) -> tuple[np.ndarray, float]:
