@@ -131,6 +131,10 @@ def test_systemd_unit() -> None:
     assert service["ExecStart"].endswith("latitude-edge serve --config /etc/latitude-edge/latitude-edge.toml")
     assert float(service["TimeoutStopSec"]) >= 2 and service["NoNewPrivileges"] == "yes"
     assert unit["Install"]["WantedBy"] == "multi-user.target"
+    # Environment= repeats (configparser keeps the last one): read every line of it.
+    lines = (ROOT / "deploy" / "latitude-edge.service").read_text().splitlines()
+    env = dict(line.removeprefix("Environment=").split("=", 1) for line in lines if line.startswith("Environment="))
+    assert env["OMP_NUM_THREADS"] == "1" and env["OPENBLAS_NUM_THREADS"] == "1"  # two shared cores
 
 
 def test_zenoh_deploy_config_stays_on_loopback() -> None:
