@@ -241,10 +241,11 @@ class GateSection:
     """``[gate]``: the quality gate and the state machine.
 
     A result passes when its photometric residual is at most ``max_residual``, it agrees with
-    the regressor prior (``max_prior_position_m``, ``max_prior_angle_deg``) and, while tracking,
-    with the motion bound ``motion_slack_m + max_speed_m_s * dt`` (and the angular analogue).
-    A re-acquired fix beyond that bound increments ``reset_counter``. ``lost_after``
-    consecutive failures, or no frame for ``frame_timeout_s``, make the daemon LOST.
+    the regressor prior (``max_prior_position_m``, ``max_prior_angle_deg``) and, for a track
+    result while tracking, with the motion bound ``motion_slack_m + max_speed_m_s * dt`` (and the
+    angular analogue); a global fix skips the motion bound (it is a re-acquisition), and one
+    beyond it increments ``reset_counter``. ``lost_after`` consecutive failures, or no result
+    from the localiser for ``frame_timeout_s``, make the daemon LOST.
     ``bounds_min_drb_m``/``bounds_max_drb_m``: optional map box (metric DRB), empty = none.
     """
 
