@@ -22,15 +22,21 @@ from .layout import DatasetError
 ORTHONORMAL_TOLERANCE = 1e-4
 
 
-def _array(value: Any, where: str, key: str) -> np.ndarray:
+def finite_array(value: Any, where: str, key: str, error: type[Exception] = DatasetError) -> np.ndarray:
+    """``value`` (tensor, array, list of numbers or 0-d tensors) as a finite float64 array.
+
+    Raises ``error`` naming ``where`` (the file) and ``key`` when it is not numeric or not finite.
+    """
+    if isinstance(value, (list, tuple)):
+        value = [v.item() if isinstance(v, torch.Tensor) and v.numel() == 1 else v for v in value]
     if isinstance(value, torch.Tensor):
-        value = value.detach().cpu().numpy()
+        value = value.detach().cpu().double().numpy()
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise DatasetError(f"{where}: key {key!r}: expected numbers, got {type(value).__name__}") from None
+        raise error(f"{where}: key {key!r}: expected numbers, got {type(value).__name__}") from None
     if not np.all(np.isfinite(arr)):
-        raise DatasetError(f"{where}: key {key!r}: expected finite numbers, got {arr.tolist()}")
+        raise error(f"{where}: key {key!r}: expected finite numbers, got {arr.tolist()}")
     return arr
 
 
@@ -52,7 +58,7 @@ def _positive_int(value: Any, where: str, key: str) -> int:
 
 def check_c2w(c2w: Any, where: str, key: str = "c2w") -> np.ndarray:
     """A finite (3, 4) ``[R | t]`` with orthonormal, right-handed ``R`` -> float64 copy."""
-    arr = _array(c2w, where, key)
+    arr = finite_array(c2w, where, key)
     if arr.shape != (3, 4):
         raise DatasetError(f"{where}: key {key!r}: expected shape (3, 4) [R | t], got {arr.shape}")
     r = arr[:, :3]
@@ -71,12 +77,12 @@ def parse_metadata(d: Any, where: str) -> tuple[PinholeCamera, np.ndarray]:
     height = _positive_int(d["H"], where, "H")
     width = _positive_int(d["W"], where, "W")
     c2w = check_c2w(d["c2w"], where)
-    intrinsics = _array(d["intrinsics"], where, "intrinsics").reshape(-1)
+    intrinsics = finite_array(d["intrinsics"], where, "intrinsics").reshape(-1)
     if intrinsics.shape != (4,) or np.any(intrinsics <= 0):
         raise DatasetError(f"{where}: key 'intrinsics': expected 4 positive numbers [fx, fy, cx, cy], got {intrinsics.tolist()}")
     distortion = np.zeros(4)
     if "distortion" in d:
-        distortion = _array(d["distortion"], where, "distortion").reshape(-1)
+        distortion = finite_array(d["distortion"], where, "distortion").reshape(-1)
         if distortion.shape != (4,):
             raise DatasetError(f"{where}: key 'distortion': expected 4 numbers [k1, k2, p1, p2], got {distortion.tolist()}")
     return PinholeCamera.from_intrinsics(width, height, intrinsics, distortion), c2w
@@ -96,10 +102,10 @@ def metadata_dict(camera: PinholeCamera, c2w_normalised: np.ndarray) -> dict[str
 def parse_coordinates(d: Any, where: str) -> Normalisation:
     """Check an upstream ``coordinates.pt`` dict -> :class:`Normalisation`."""
     _require(d, ("origin_drb", "pose_scale_factor"), where)
-    origin = _array(d["origin_drb"], where, "origin_drb").reshape(-1)
+    origin = finite_array(d["origin_drb"], where, "origin_drb").reshape(-1)
     if origin.shape != (3,):
         raise DatasetError(f"{where}: key 'origin_drb': expected 3 numbers (DRB metres), got {origin.tolist()}")
-    scale = _array(d["pose_scale_factor"], where, "pose_scale_factor").reshape(-1)
+    scale = finite_array(d["pose_scale_factor"], where, "pose_scale_factor").reshape(-1)
     if scale.shape != (1,) or scale[0] <= 0:
         raise DatasetError(f"{where}: key 'pose_scale_factor': expected one positive number, got {scale.tolist()}")
     return Normalisation(origin, float(scale[0]))

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from latitude_edge.dataset import DatasetError
-from latitude_edge.dataset.metadata import parse_coordinates
+from latitude_edge.dataset.metadata import finite_array, parse_coordinates
 from latitude_edge.dataset.torch_files import load_pt
 from latitude_edge.frames import Normalisation
 
@@ -90,17 +90,7 @@ def read_params(path: Path) -> ClusterParams:
 
 
 def _numbers(value: Any, where: str, key: str) -> np.ndarray:
-    if isinstance(value, (list, tuple)):
-        value = [v.item() if isinstance(v, torch.Tensor) and v.numel() == 1 else v for v in value]
-    if isinstance(value, torch.Tensor):
-        value = value.detach().cpu().double().numpy()
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise UpstreamImportError(f"{where}: key {key!r}: expected numbers, got {type(value).__name__}") from None
-    if not np.all(np.isfinite(arr)):
-        raise UpstreamImportError(f"{where}: key {key!r}: expected finite numbers, got {arr.tolist()}")
-    return arr
+    return finite_array(value, where, key, UpstreamImportError)
 
 
 def _optional_float(d: dict, key: str, where: str) -> float | None:
