@@ -13,7 +13,9 @@ degrees, altitude in metres, at the metric map origin ``p_drb = 0``) and the fix
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -140,6 +142,20 @@ class GeoReference:
             return cls(**values, r_ned_drb=np.asarray(d["r_ned_drb"], dtype=np.float64))
         except (TypeError, ValueError) as e:
             raise ValueError(f"{where}: {e}") from None
+
+    @classmethod
+    def read_json(cls, path: str | Path) -> "GeoReference":
+        """Read a JSON file holding :meth:`to_dict` output.
+
+        Raises ``OSError`` when the file cannot be read, ``ValueError`` naming the file when it is
+        not valid JSON or a key is missing or malformed.
+        """
+        text = Path(path).read_text()
+        try:
+            document = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON ({e})") from None
+        return cls.from_dict(document, str(path))
 
     def points_drb_to_ned(self, p: np.ndarray) -> np.ndarray:
         """Metric DRB points (..., 3) -> local NED metres (..., 3) at the origin."""

@@ -192,3 +192,22 @@ def test_georeference_bad_values_in_dict_are_named():
         GeoReference.from_dict({**d, "r_ned_drb": [[1, 0, 0], [0, 1, 0]]}, "side.json")
     with pytest.raises(ValueError, match=r"side\.json: expected an object, got list"):
         GeoReference.from_dict([47.0, 8.0], "side.json")
+
+
+def test_geo_reference_read_json_round_trip_and_errors(tmp_path):
+    geo = GeoReference(47.3769, 8.5417, 408.0)
+    good = tmp_path / "geo.json"
+    good.write_text(json.dumps(geo.to_dict()))
+    back = GeoReference.read_json(good)
+    assert (back.latitude_deg, back.longitude_deg, back.altitude_m) == (47.3769, 8.5417, 408.0)
+    assert np.array_equal(back.r_ned_drb, geo.r_ned_drb)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match="bad.json: not valid JSON"):
+        GeoReference.read_json(bad)
+    partial = tmp_path / "partial.json"
+    partial.write_text(json.dumps({"latitude_deg": 1.0}))
+    with pytest.raises(ValueError, match="partial.json: missing key 'longitude_deg'"):
+        GeoReference.read_json(partial)
+    with pytest.raises(OSError):
+        GeoReference.read_json(tmp_path / "missing.json")

@@ -6,7 +6,6 @@ The user guide is ``docs/upstream-import.md``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import warnings
 from pathlib import Path
@@ -59,14 +58,11 @@ def parse_geo(text: str) -> GeoReference:
                 return GeoReference(lat, lon, alt)
             except ValueError as e:
                 raise UserError(f"--geo {text}: {e}") from None
-    path = Path(text)
     try:
-        return GeoReference.from_dict(json.loads(path.read_text()), str(path))
+        return GeoReference.read_json(text)
     except OSError as e:
         raise UserError(f"--geo: {text!r} is neither LAT,LON,ALT nor a readable JSON file ({e.strerror or e})") from None
-    except json.JSONDecodeError as e:
-        raise UserError(f"{path}: not valid JSON ({e})") from None
-    except ValueError as e:  # GeoReference.from_dict names the file and key
+    except ValueError as e:  # names the file and key
         raise UserError(str(e)) from None
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from latitude_edge.cli_common import UserError
@@ -28,12 +27,10 @@ def run(args: argparse.Namespace) -> int:
     geo = None
     if args.geo_reference is not None:
         try:
-            geo = GeoReference.from_dict(json.loads(args.geo_reference.read_text()), str(args.geo_reference))
+            geo = GeoReference.read_json(args.geo_reference)
         except OSError as e:
             raise UserError(f"{args.geo_reference}: cannot read ({e.strerror or e})") from None
-        except json.JSONDecodeError as e:
-            raise UserError(f"{args.geo_reference}: not valid JSON ({e})") from None
-        except ValueError as e:  # GeoReference.from_dict names the file and key
+        except ValueError as e:  # names the file and key
             raise UserError(str(e)) from None
     try:
         manifest = pack_checkpoint(args.checkpoint, args.out, args.tile_size, geo)
