@@ -71,3 +71,18 @@ def test_bad_options_and_inputs_are_named(scene, tmp_path, capsys, extra, messag
     assert main(argv) == 2 and message in capsys.readouterr().err
     assert main(["eval", "--map", str(tmp_path), "--data", str(flight_dir), "--out", str(tmp_path / "r")]) == 2
     assert "manifest.json" in capsys.readouterr().err
+
+
+def test_prior_only_measures_the_regressor_on_every_image(scene, tmp_path, capsys):
+    map_dir, flight_dir, onnx = scene
+    out = tmp_path / "report"
+    argv = ["eval", "--map", str(map_dir), "--data", str(flight_dir), "--out", str(out), "--prior-only"]
+    assert main(argv) == 2 and "--prior-only" in capsys.readouterr().err  # no --regressor
+    assert main(argv + ["--regressor", str(onnx)]) == 0
+    assert f"eval: {len(NAMES)} trials (I: {len(NAMES)} images x 1 row)" in capsys.readouterr().err
+    info, records, tables = read_report(out / JSON_FILE)
+    assert [r.spec.image for r in records] == NAMES and {r.spec.method for r in records} == {"regressor"}
+    assert all(r.steps == 0 and r.c2w_final == r.c2w_initial for r in records)
+    assert list(tables) == ["I"] and [row["method"] for row in tables["I"]] == ["regressor"]
+    assert tables["I"][0]["translation_m"]["max"] == max(r.final_translation_m for r in records) > 0
+    assert "prior only" in info["notes"][0] and (out / TRAJECTORY_FILE).stat().st_size > 0

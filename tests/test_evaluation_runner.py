@@ -61,6 +61,11 @@ def test_plan_pairs_methods_on_one_start_and_names_every_trial():
     assert plan_trials(["II"], NAMES, NAMES[:2], seed=7)[0].seed != plan_trials(["II"], NAMES, NAMES[:2], seed=8)[0].seed
     with pytest.raises(ValueError, match="tables"):
         plan_trials(["V"], NAMES, NAMES, seed=0)
+    only = plan_trials(["I"], NAMES, [], seed=7, table_one_methods=("regressor",))
+    assert [(s.method, s.image) for s in only] == [("regressor", n) for n in NAMES]
+    assert [s.seed for s in only] == [s.seed for s in specs if s.table == "I" and s.method == "regressor"]
+    with pytest.raises(ValueError, match="table_one_methods"):
+        plan_trials(["I"], NAMES, [], seed=0, table_one_methods=("manifold",))
 
 
 def test_trial_config_switches_method_seed_and_alpha0():

@@ -9,7 +9,9 @@ the 2-core development machine (10-25 s per refinement measured there under load
 :data:`DEFAULT_IMAGES` images spread along the flight (all of a shorter one), Tables II-IV on
 :data:`DEFAULT_TRIALS` images per initial error / alpha0, i.e. 2 x 24 + 30 x 6 = 228
 refinements. ``--quick``: :data:`QUICK_TRIALS` image per cell, :data:`QUICK_IMAGES` Table I
-images and at most :data:`QUICK_STEPS` refinement steps (a few minutes).
+images and at most :data:`QUICK_STEPS` refinement steps (a few minutes). ``--prior-only``: Table
+I's regressor row alone (the prior's accuracy, no refinement) on every image of the split
+unless ``--max-images``.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from ..dataset import load_dataset
 from ..dataset.layout import KNOWN_SPLITS
 from ..evaluation.journal import TrialJournal
 from ..evaluation.perturbation import DIRECTIONS
-from ..evaluation.plan import ABLATION_LEVELS, ALPHA0S, TABLES, evenly_spaced, plan_trials
+from ..evaluation.plan import ABLATION_LEVELS, ALPHA0S, TABLE_ONE_METHODS, TABLES, evenly_spaced, plan_trials
 from ..evaluation.report import MARKDOWN_FILE, write_report
 from ..evaluation.runner import TrialRunner
 from ..maps.tile_pack import load_map
@@ -44,14 +46,17 @@ QUICK_STEPS = 40
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options: --map --data --out [--split] [--regressor] [--quick] [--preset] [--tables] [--trials]
-    [--max-images] [--steps] [--seed] [--direction] [--threads]."""
+    """Options: --map --data --out [--split] [--regressor] [--prior-only] [--quick] [--preset] [--tables]
+    [--trials] [--max-images] [--steps] [--seed] [--direction] [--threads]."""
     parser.add_argument("--map", required=True, type=Path, help="tile pack directory (manifest.json + cells/)")
     parser.add_argument("--data", required=True, type=Path,
                         help="dataset directory: a test flight (latitude-export synth --kind test-flight) or any dataset")
     parser.add_argument("--split", choices=KNOWN_SPLITS, default="test", help="split of --data to evaluate on (default test)")
     parser.add_argument("--out", required=True, type=Path, metavar="REPORT_DIR", help="report directory (created; reused to resume)")
     parser.add_argument("--regressor", type=Path, metavar="ONNX", help="pose regressor for Table I (skipped without it)")
+    parser.add_argument("--prior-only", action="store_true",
+                        help="Table I's regressor row alone (the prior's accuracy, no refinement) on every image of the "
+                             "split unless --max-images; implies --tables I and needs --regressor")
     parser.add_argument("--quick", action="store_true",
                         help=f"smoke run: {QUICK_TRIALS} image per cell, {QUICK_IMAGES} Table I images, "
                              f"at most {QUICK_STEPS} steps")
@@ -87,9 +92,13 @@ def _base_config(name: str, quick: bool, steps: int | None) -> RefineConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Load the map, data and regressor, run (or resume) the trials and write the report."""
-    tables = _tables(args.tables)
+    tables = ["I"] if args.prior_only else _tables(args.tables)
+    if args.prior_only and args.regressor is None:
+        raise UserError("--prior-only measures the regressor: it needs --regressor ONNX")
     trials = args.trials if args.trials is not None else (QUICK_TRIALS if args.quick else DEFAULT_TRIALS)
-    max_images = args.max_images if args.max_images is not None else (QUICK_IMAGES if args.quick else DEFAULT_IMAGES)
+    max_images = args.max_images if args.max_images is not None else (
+        None if args.prior_only else QUICK_IMAGES if args.quick else DEFAULT_IMAGES)
+    table_one_methods = ("regressor",) if args.prior_only else TABLE_ONE_METHODS
     for option, value in (("--trials", trials), ("--max-images", max_images), ("--steps", args.steps),
                           ("--threads", args.threads)):
         if value is not None and value < 1:
@@ -106,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     names = [r.name for r in dataset.split(args.split)]
     if not names:
         raise UserError(f"{args.data}: split {args.split!r} has no images")
-    notes = []
+    notes = ["prior only: Table I's regressor row, no refinement"] if args.prior_only else []
     prior = None
     if "I" in tables and args.regressor is None:
         tables.remove("I")
@@ -121,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     base = _base_config(args.preset, args.quick, args.steps)
     table_one_images = evenly_spaced(names, max_images)
     ablation_images = evenly_spaced(names, trials)
-    specs = plan_trials(tables, table_one_images, ablation_images, args.seed, args.direction)
+    specs = plan_trials(tables, table_one_images, ablation_images, args.seed, args.direction, table_one_methods)
     plan = {"map": str(args.map.resolve()), "data": str(args.data.resolve()), "split": args.split,
             "regressor": None if prior is None else str(args.regressor.resolve()), "preset": args.preset,
             "refine_config": base.to_dict(), "quick": args.quick, "seed": args.seed, "direction": args.direction,
@@ -130,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         journal = TrialJournal(args.out, plan)
     except ValueError as e:
         raise UserError(str(e)) from None
-    sizes = _sizes(tables, len(table_one_images), len(ablation_images))
+    sizes = _sizes(tables, len(table_one_images), len(table_one_methods), len(ablation_images))
     print(f"eval: {len(specs)} trials ({sizes}) on {args.split} of {args.data}, preset {args.preset}"
           f"{' (quick)' if args.quick else ''} -> {args.out}", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
@@ -143,9 +152,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _sizes(tables: list[str], table_one: int, ablation: int) -> str:
+def _sizes(tables: list[str], table_one: int, table_one_rows: int, ablation: int) -> str:
     """A one-line description of the trial counts per table."""
-    parts = {"I": f"I: {table_one} images x 3 rows",
+    parts = {"I": f"I: {table_one} images x {table_one_rows} row{'s' if table_one_rows > 1 else ''}",
              "II": f"II: {ablation} images x {len(ABLATION_LEVELS)} errors x 3 rows",
              "III": f"III: {ablation} images x {len(ABLATION_LEVELS)} errors x 3 rows",
              "IV": f"IV: {ablation} images x {len(ALPHA0S)} alpha0"}

@@ -82,12 +82,16 @@ def trial_seed(seed: int, table: str, condition: int, image: int) -> int:
 
 
 def plan_trials(tables: Sequence[str], table_one_images: Sequence[str], ablation_images: Sequence[str], seed: int,
-                direction: str = "horizontal") -> list[TrialSpec]:
+                direction: str = "horizontal", table_one_methods: Sequence[str] = TABLE_ONE_METHODS) -> list[TrialSpec]:
     """The trials of ``tables`` (names from :data:`TABLES`), table by table, then by condition,
-    image and method. Table I uses ``table_one_images``, Tables II-IV ``ablation_images``."""
+    image and method. Table I uses ``table_one_images`` and its rows ``table_one_methods`` (a
+    subset of :data:`TABLE_ONE_METHODS`, e.g. ``("regressor",)`` for the prior's accuracy alone),
+    Tables II-IV ``ablation_images``."""
     unknown = [t for t in tables if t not in TABLES]
     if unknown or len(set(tables)) != len(tables):
         raise ValueError(f"tables: expected distinct names from {list(TABLES)}, got {list(tables)}")
+    if not table_one_methods or any(m not in TABLE_ONE_METHODS for m in table_one_methods):
+        raise ValueError(f"table_one_methods: expected names from {list(TABLE_ONE_METHODS)}, got {list(table_one_methods)}")
     if direction not in DIRECTIONS:
         raise ValueError(f"direction: expected one of {list(DIRECTIONS)}, got {direction!r}")
     out: list[TrialSpec] = []
@@ -105,7 +109,7 @@ def plan_trials(tables: Sequence[str], table_one_images: Sequence[str], ablation
         if table not in tables:
             continue
         if table == "I":
-            add("I", 0, "prior", TABLE_ONE_METHODS, table_one_images)
+            add("I", 0, "prior", [m for m in TABLE_ONE_METHODS if m in table_one_methods], table_one_images)
         elif table in ("II", "III"):
             for c, level in enumerate(ABLATION_LEVELS):
                 t, r = (level, 0.0) if table == "II" else (0.0, level)
