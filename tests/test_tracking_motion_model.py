@@ -68,13 +68,23 @@ def test_hold_without_a_velocity():
         model.predict(0)
 
 
+def _rz(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _autopilot_position(c2w: np.ndarray, yaw_offset: float = 0.0) -> np.ndarray:
+    """LOCAL_POSITION_NED of an autopilot whose heading is off by ``yaw_offset`` (its whole
+    local frame is turned by it, as an EKF's is) and whose origin is elsewhere."""
+    return _rz(yaw_offset) @ (R_NED_DRB_SOUTH_BACK @ c2w[:, 3]) + np.array([100.0, -40.0, 7.0])
+
+
 def test_autopilot_increments_replace_the_extrapolation():
     model = MotionModel(r_body_camera=R_BODY_CAMERA, tolerance_us=20_000)
     for t in range(0, 400_001, 20_000):  # 50 Hz ATTITUDE and LOCAL_POSITION_NED
         c2w = manoeuvre(t)
         model.add_attitude(t, *_ned_body(c2w, yaw_offset=0.3))
-        ned = R_NED_DRB_SOUTH_BACK @ c2w[:, 3] + np.array([100.0, -40.0, 7.0])  # another origin
-        model.add_local_position(t, *ned)
+        model.add_local_position(t, *_autopilot_position(c2w, yaw_offset=0.3))
     model.add_estimate(200_000, manoeuvre(200_000))
     model.add_estimate(300_000, manoeuvre(300_000))
     p = model.predict(400_000)
@@ -99,6 +109,51 @@ def test_autopilot_samples_are_interpolated_and_must_cover_both_times():
     assert (far.rotation, far.translation) == (SOURCE_HOLD, SOURCE_HOLD)
 
 
+def test_delta_odometry_bridges_a_long_gap_in_the_maps_north():
+    """A 20 s global fix: the increment over the gap comes from the autopilot, turned from its
+    (compass-offset) heading into the map's, and the velocity extrapolates past the last sample."""
+    model = MotionModel(r_body_camera=R_BODY_CAMERA)
+    offset = np.radians(4.0)
+    for t in range(0, 20_000_001, 100_000):  # 10 Hz, with velocities (finite differences)
+        c2w = constant_velocity(t)
+        model.add_attitude(t, *_ned_body(c2w, yaw_offset=offset))
+        velocity = _rz(offset) @ (R_NED_DRB_SOUTH_BACK @ V)
+        model.add_local_position(t, *_autopilot_position(c2w, yaw_offset=offset), velocity=tuple(velocity))
+    model.add_estimate(150_000, constant_velocity(150_000))
+    p = model.predict(20_080_000)  # 80 ms after the last position sample, 20 s after the estimate
+    assert p.translation == SOURCE_POSITION
+    np.testing.assert_allclose(p.c2w[:, 3], constant_velocity(20_080_000)[:, 3], atol=1e-6)
+    unturned = MotionModel()  # no attitude: the raw increment, off by 4 degrees over 170 m
+    unturned.add_estimate(150_000, constant_velocity(150_000))
+    for t in (0, 20_000_000):
+        unturned.add_local_position(t, *_autopilot_position(constant_velocity(t), yaw_offset=offset))
+    assert np.linalg.norm(unturned.predict(20_000_000).c2w[:, 3] - constant_velocity(20_000_000)[:, 3]) > 10.0
+
+
+def test_an_autopilot_reset_is_never_inside_an_increment():
+    model = MotionModel()
+    v = (1.0, 0.0, 0.0)
+    for k in range(10):  # 1 m/s north, then the estimate snaps 30 m east at sample 5
+        model.add_local_position(k * 100_000, 0.1 * k, 30.0 if k >= 5 else 0.0, 0.0, velocity=v)
+    assert model.autopilot_resets == 1
+    model.add_estimate(200_000, constant_velocity(0))
+    assert model.predict(800_000).translation == SOURCE_HOLD  # no sample before the reset is left
+    model.reset()
+    model.add_estimate(600_000, constant_velocity(0))
+    p = model.predict(800_000)
+    assert p.translation == SOURCE_POSITION
+    np.testing.assert_allclose(p.c2w[:, 3] - constant_velocity(0)[:, 3], R_NED_DRB_SOUTH_BACK.T @ [0.2, 0.0, 0.0], atol=1e-12)
+
+
+def test_gravity_in_the_camera_frame_from_roll_and_pitch():
+    model = MotionModel(r_body_camera=R_BODY_CAMERA)
+    assert model.gravity_camera(0) is None
+    c2w = manoeuvre(300_000)
+    model.add_attitude(300_000, *_ned_body(c2w, yaw_offset=1.0))  # heading does not matter
+    down_map = R_NED_DRB_SOUTH_BACK.T @ [0.0, 0.0, 1.0]
+    np.testing.assert_allclose(model.gravity_camera(300_000), c2w[:, :3].T @ down_map, atol=1e-12)
+
+
 def test_bad_input_is_rejected():
     model = MotionModel()
     model.add_estimate(100, constant_velocity(0))
@@ -114,6 +169,10 @@ def test_bad_input_is_rejected():
         model.add_local_position(-1, 0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match="r_ned_drb"):
         MotionModel(r_ned_drb=np.ones((3, 3)))
+    with pytest.raises(ValueError, match="local position velocity"):
+        model.add_local_position(0, 0.0, 0.0, 0.0, velocity=(0.0, float("inf"), 0.0))
+    with pytest.raises(ValueError, match="jump_tolerance_m"):
+        MotionModel(jump_tolerance_m=0.0)
 
 
 def test_euler_helper_matches_geometry():

@@ -2,7 +2,7 @@
 
 The daemon's MAVLink link calls :meth:`AutopilotFeed.on_mavlink_message` for every message
 from the autopilot (on its I/O thread); ATTITUDE (body FRD -> NED 3-2-1 Euler angles, radians)
-and LOCAL_POSITION_NED (north, east, down metres) are queued, and the daemon thread moves
+and LOCAL_POSITION_NED (north, east, down metres and the velocity ``vx, vy, vz`` m/s) are queued, and the daemon thread moves
 them into the :class:`~latitude_edge.tracking.MotionModel` with :meth:`drain` before it
 predicts (the motion model is not thread-safe). Samples are stamped with their *arrival* time
 on the daemon clock (the clock of the frames' capture stamps), microseconds: the autopilot's
@@ -25,14 +25,15 @@ class AutopilotFeed:
     """A thread-safe hand-over queue of autopilot samples (see the module docstring)."""
 
     def __init__(self) -> None:
-        self._queue: deque[tuple[str, int, tuple[float, float, float]]] = deque(maxlen=_CAPACITY)
+        self._queue: deque[tuple[str, int, tuple[float, ...]]] = deque(maxlen=_CAPACITY)
 
     def on_mavlink_message(self, kind: str, msg: Any, received_us: int) -> None:
         """Queue ``msg`` (a pymavlink message of type ``kind``) received at ``received_us``."""
         if kind == "ATTITUDE":
             self._queue.append((kind, int(received_us), (float(msg.roll), float(msg.pitch), float(msg.yaw))))
         elif kind == "LOCAL_POSITION_NED":
-            self._queue.append((kind, int(received_us), (float(msg.x), float(msg.y), float(msg.z))))
+            self._queue.append((kind, int(received_us), (float(msg.x), float(msg.y), float(msg.z),
+                                                         float(msg.vx), float(msg.vy), float(msg.vz))))
 
     def drain(self, motion: MotionModel) -> int:
         """Move the queued samples into ``motion``; returns how many were taken (non-finite
@@ -40,9 +41,11 @@ class AutopilotFeed:
         taken = 0
         while self._queue:
             kind, t_us, values = self._queue.popleft()
-            add = motion.add_attitude if kind == "ATTITUDE" else motion.add_local_position
             try:
-                add(t_us, *values)
+                if kind == "ATTITUDE":
+                    motion.add_attitude(t_us, *values)
+                else:
+                    motion.add_local_position(t_us, *values[:3], velocity=values[3:])
             except ValueError:
                 continue
             taken += 1

@@ -7,7 +7,10 @@ itself) and the frame is aligned to it once (:func:`latitude_edge.tracking.align
 the pose to sub-pixel accuracy where the refinement stopped within a few pixels, and its
 Gauss-Newton matrix scaled by the residual variance (at least the 8-bit quantisation noise, so
 never zero) and by the tracker's ``covariance_inflation`` gives the covariance. The keyframe is
-the first keyframe of the track that follows.
+the first keyframe of the track that follows. When the autopilot's attitude is known at the
+frame's time, its roll and pitch are the alignment's tilt prior (``gravity()``, asked for after
+the refinement, when the autopilot's samples around the frame have arrived), which takes out
+the tilt / sideways-shift ambiguity the refinement leaves.
 
 The fix is rejected (:class:`FixRejected`, with a reason) when no tile lies near the prior or
 the alignment fails the checks below (thresholds of :class:`~latitude_edge.tracking.TrackerConfig`):
@@ -27,7 +30,7 @@ import torch
 
 from ..camera import PinholeCamera
 from ..refine import RefineResult, refine_pose
-from ..tracking import AlignResult, Keyframe, Pyramid, align, camera_to_map, pose_covariance
+from ..tracking import AlignResult, GravityPrior, Keyframe, Pyramid, align, camera_to_map, pose_covariance
 from ..tracking.covariance import standard_deviations
 from ..tracking.tracker import pose_difference
 from .keyframes import render_keyframe_polled
@@ -98,11 +101,13 @@ def _check(alignment: AlignResult, covariance: np.ndarray, refined: np.ndarray, 
 
 
 def global_fix(image: np.ndarray, camera: PinholeCamera, prior_c2w: np.ndarray, view: MapView,
-               options: PipelineOptions, poll: Callable[[], None]) -> GlobalFix:
+               options: PipelineOptions, poll: Callable[[], None],
+               gravity: Callable[[], GravityPrior | None] = lambda: None) -> GlobalFix:
     """Globally localise ``image`` (H, W, 3) float32 RGB in [0, 1] of ``camera`` from the metric
     DRB ``prior_c2w`` (3, 4) (see the module docstring). ``poll()`` runs at least once per
-    refinement step and keyframe chunk (it may raise to abort). Raises :class:`FixRejected`, or
-    ``TilePackError`` for a tile near the prior that cannot be loaded."""
+    refinement step and keyframe chunk (it may raise to abort); ``gravity()`` gives the tilt
+    prior at the frame's time, if any. Raises :class:`FixRejected`, or ``TilePackError`` for a
+    tile near the prior that cannot be loaded."""
     t0 = time.perf_counter()
     tiles = view.tiles_near(camera, prior_c2w, options.prior_uncertainty_m)
     if not tiles:
@@ -119,7 +124,7 @@ def global_fix(image: np.ndarray, camera: PinholeCamera, prior_c2w: np.ndarray, 
     keyframe = render_keyframe_polled(keyframe_renderer, camera, refined.c2w, guide, appearance, tracker.keyframe,
                                       options.keyframe_chunk_rays, poll)
     t3 = time.perf_counter()
-    alignment = align(keyframe, guide, camera, refined.c2w, (1.0, 0.0), tracker.align)
+    alignment = align(keyframe, guide, camera, refined.c2w, (1.0, 0.0), tracker.align, gravity())
     variance = max(alignment.residual_variance, QUANTISATION_VARIANCE)
     covariance_camera = tracker.covariance_inflation * pose_covariance(alignment.hessian, variance)
     _check(alignment, covariance_camera, refined.c2w, options)

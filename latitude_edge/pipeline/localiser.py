@@ -7,7 +7,17 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   TDLF refinement, keyframe, covariance). A fix that fails its own checks or the daemon's gate
   (:func:`latitude_edge.daemon.quality.check` without the motion check, so the track never
   starts from a fix the daemon would refuse) gives ``None``; otherwise the tracker starts at
-  it and the result is ``FixKind.GLOBAL`` with ``prior_c2w`` = the regressor's pose.
+  it and the result is ``FixKind.GLOBAL`` with ``prior_c2w`` = the regressor's pose. A fix
+  takes seconds to tens of seconds, so its pose is for an old frame (the daemon refuses to
+  send it as too old).
+- *Catching up* (the first frame after a fix, when the motion model's prediction for it lies
+  beyond the tracker's keyframe-renewal distance from the fix's keyframe): the fix's pose is
+  carried to the new frame by the autopilot's delta odometry (:meth:`Tracker.predict`), a
+  keyframe is rendered there on the daemon thread (the frame as guide, polled) and the frame is
+  aligned to it from a grid of starts (:meth:`Tracker.relocate`). A pose that passes the
+  tracker's gate is ``FixKind.TRACK`` for that frame (verified on it, never the propagated pose
+  itself), and tracking goes on from it; a failure counts as a tracking failure (the next frame
+  tries again, from the same fix, until ``failures_before_relocalise``).
 - *Tracking*: motion-model prediction (constant velocity, refined by the autopilot's ATTITUDE /
   LOCAL_POSITION_NED when :meth:`on_mavlink_message` is fed) -> :meth:`Tracker.track` against
   the current keyframe -> ``FixKind.TRACK`` with the tracker's Hessian covariance and
@@ -40,6 +50,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
+import torch
 
 from ..camera import PinholeCamera
 from ..config import GateSection
@@ -48,7 +59,8 @@ from ..daemon.localiser import FixKind, Frame, LocalisationResult, ProcessContro
 from ..daemon.quality import check
 from ..maps.tile_pack import TilePackError
 from ..prior import PriorEstimate, prepare_image
-from ..tracking import Keyframe, MotionModel, Pyramid, Tracker
+from ..tracking import Keyframe, MotionModel, Pyramid, Tracker, gravity_prior
+from ..tracking.tracker import pose_difference
 from .autopilot import AutopilotFeed
 from .global_fix import FixRejected, GlobalFix, global_fix
 from .keyframes import Cancelled, KeyframeWorker, RenderJob, render_keyframe_polled
@@ -92,6 +104,7 @@ class PipelineLocaliser:
         self._generation = self._worker.cancel()
         self._tracker: Tracker | None = None
         self._fix: GlobalFix | None = None
+        self._fresh_fix = False  # the next frame is the first after a global fix
         self._failures = 0
         self._last_usec = -1
         self._counters: Counter[str] = Counter()
@@ -113,6 +126,9 @@ class PipelineLocaliser:
             self._install_keyframe()
         if self._tracker is not None and self._tracker.camera != frame.camera:
             self._drop("the camera intrinsics changed")
+        if self._tracker is not None and self._fresh_fix and self._far_from_keyframe(frame.capture_usec):
+            return self._catch_up(frame, control, t0)
+        self._fresh_fix = False
         if self._tracker is not None:
             return self._track(frame, t0)
         return self._acquire(frame, control, t0)
@@ -169,6 +185,7 @@ class PipelineLocaliser:
         self._generation = self._worker.cancel()
         self._tracker = None
         self._fix = None
+        self._fresh_fix = False
         self._failures = 0
 
     def _install_keyframe(self) -> None:
@@ -198,7 +215,8 @@ class PipelineLocaliser:
             t1 = time.perf_counter()
             poll()
             image = prepare_image(frame.image, camera.height, camera.width)
-            fix = global_fix(image, camera, prior.c2w_metric, self.view, self.options, poll)
+            fix = global_fix(image, camera, prior.c2w_metric, self.view, self.options, poll,
+                             lambda: self._gravity(frame.capture_usec))
         except Cancelled:
             self._count("cancelled")
             return None
@@ -220,7 +238,46 @@ class PipelineLocaliser:
         # The fix's keyframe (rendered at the refined pose) is the track's first: nothing renders here.
         tracker = Tracker(frame.camera, lambda camera, c2w, guide: fix.keyframe, self.options.tracker, self.motion)
         tracker.start(frame.capture_usec, frame.image, fix.c2w, fix.exposure)
-        self._tracker, self._fix = tracker, fix
+        self._tracker, self._fix, self._fresh_fix = tracker, fix, True
+
+    def _gravity(self, t_us: int):
+        """The tilt prior at ``t_us`` from the autopilot samples that have arrived by now."""
+        self._feed.drain(self.motion)
+        return gravity_prior(self.motion, self.options.tracker, t_us)
+
+    def _far_from_keyframe(self, t_us: int) -> bool:
+        """Whether the prediction at ``t_us`` left the keyframe by the renewal distance."""
+        tracker, cfg = self._tracker, self.options.tracker
+        moved_m, turned_deg = pose_difference(tracker.predict(t_us).c2w, tracker.keyframe.c2w)
+        return moved_m > cfg.renew_translation_m or turned_deg > cfg.renew_rotation_deg
+
+    def _catch_up(self, frame: Frame, control: ProcessControl, t0: float) -> LocalisationResult | None:
+        """The first frame after a slow fix (see the module docstring)."""
+        tracker = self._tracker
+        prediction = tracker.predict(frame.capture_usec)
+        pyramid = tracker.pyramid(frame.image)
+        try:
+            keyframe = self._render(tracker.camera, prediction.c2w, pyramid, self._fix.appearance, _poller(control))
+        except Cancelled:
+            self._count("cancelled")
+            return None
+        t1 = time.perf_counter()
+        out = tracker.relocate(frame.capture_usec, pyramid, keyframe, prediction)
+        if not out.ok:
+            return self._tracking_failed("catch_up", out.failures)
+        self._fresh_fix = False
+        self._failures = 0
+        self._count("caught_up")
+        timing = {"keyframe": 1e3 * (t1 - t0), "relocate": 1e3 * out.timings_s["align"], "total": 1e3 * (time.perf_counter() - t0)}
+        return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
+
+    def _tracking_failed(self, reason: str, failures: tuple[str, ...]) -> None:
+        """Count a failed frame (``failed_<reason>``); enough in a row drop the track. Returns ``None``."""
+        self._failures += 1
+        self._fail(reason, "+".join(failures))
+        if self._failures >= self.options.failures_before_relocalise:
+            self._drop(f"{self._failures} tracking failures in a row")
+        return None
 
     def _track(self, frame: Frame, t0: float) -> LocalisationResult | None:
         tracker = self._tracker
@@ -228,27 +285,25 @@ class PipelineLocaliser:
         if out.keyframe_requested:
             self._worker.submit(self._generation, self._render_job(tracker.camera, tracker.request.c2w, tracker.request.guide))
         if not out.ok:
-            self._failures += 1
-            self._fail("tracking", "+".join(out.failures))
-            if self._failures >= self.options.failures_before_relocalise:
-                self._drop(f"{self._failures} tracking failures in a row")
-            return None
+            return self._tracking_failed("tracking", out.failures)
         self._failures = 0
         self._count("tracked")
         timing = {**{k: 1e3 * v for k, v in out.timings_s.items()}, "total": 1e3 * (time.perf_counter() - t0)}
         return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
 
+    def _render(self, camera: PinholeCamera, c2w: np.ndarray, guide: Pyramid, appearance: int | torch.Tensor,
+                poll: Callable[[], None]) -> Keyframe:
+        """A keyframe at ``c2w``: tiles around it (the renewal distance as margin), then a polled
+        render with ``appearance`` (the track's), pixels chosen on ``guide``."""
+        options = self.options
+        tiles = self.view.tiles_near(camera, c2w, options.tracker.renew_translation_m)
+        if not tiles:
+            raise TilePackError(f"no tile of the map near the keyframe position {np.round(c2w[:, 3], 1).tolist()} m (DRB)")
+        _, renderer = self.view.renderers(tiles)
+        return render_keyframe_polled(renderer, camera, c2w, guide, appearance, options.tracker.keyframe,
+                                      options.keyframe_chunk_rays, poll)
+
     def _render_job(self, camera: PinholeCamera, c2w: np.ndarray, guide: Pyramid) -> RenderJob:
-        """The worker's job for a keyframe at ``c2w``: tiles around it (the renewal distance as
-        margin), then a polled render with the track's appearance."""
-        appearance, options, view = self._fix.appearance, self.options, self.view
-
-        def job(poll: Callable[[], None]) -> Keyframe:
-            tiles = view.tiles_near(camera, c2w, options.tracker.renew_translation_m)
-            if not tiles:
-                raise TilePackError(f"no tile of the map near the keyframe position {np.round(c2w[:, 3], 1).tolist()} m (DRB)")
-            _, renderer = view.renderers(tiles)
-            return render_keyframe_polled(renderer, camera, c2w, guide, appearance, options.tracker.keyframe,
-                                          options.keyframe_chunk_rays, poll)
-
-        return job
+        """The worker's job for a keyframe at ``c2w`` (:meth:`_render` on the worker thread)."""
+        appearance = self._fix.appearance
+        return lambda poll: self._render(camera, c2w, guide, appearance, poll)

@@ -24,6 +24,18 @@ counterpart of the TDLF's low-pass). Parameters are ordered ``(v, w, a, b)``.
 Cost comparisons between iterations count a keyframe point that leaves the image (or the
 space in front of the camera) as ``huber(3 delta)``, so the cost does not drop merely because
 points fall out of view.
+
+Gravity prior (optional, :class:`GravityPrior`): the autopilot's roll and pitch give the
+direction of gravity in the camera frame, ``g_c``. A nadir camera over a city cannot tell a
+small tilt from a sideways shift of about ``altitude x tilt`` (the images are nearly the
+same), and a blurry map render biases the photometric optimum along that ambiguity by metres;
+the prior term ``r_g = R^T d - g_c`` (``d`` the map's down axis, ``R`` of the current c2w)
+with standard deviation ``sigma_rad`` removes it. Its Jacobian under the right perturbation is
+``[R^T d]_x`` (rotation about gravity is left free). It is weighted against the photometric
+terms by ``residual_inflation`` times the level's initial residual variance over
+``sigma_rad^2`` (the IRLS weights are unit-free; neighbouring pixels share their render
+errors, so the plain residual variance overstates what the image knows), so the Gauss-Newton
+matrix, and the covariance ``residual_inflation x residual variance x its inverse``, include it.
 """
 
 from __future__ import annotations
@@ -94,6 +106,31 @@ class AlignConfig:
 
 
 @dataclass(frozen=True)
+class GravityPrior:
+    """Gravity measured by the autopilot: ``down_camera`` (3,) the unit down direction in the
+    camera axes (x right, y up, z back) at the frame's time, ``down_map`` (3,) the map frame's
+    unit down axis (metric DRB: ``(1, 0, 0)``), ``sigma_rad`` the tilt's standard deviation;
+    ``residual_inflation`` the variance factor of the photometric residuals it is weighed
+    against (the tracker's ``covariance_inflation``)."""
+
+    down_camera: np.ndarray
+    down_map: np.ndarray
+    sigma_rad: float
+    residual_inflation: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("down_camera", "down_map"):
+            v = np.asarray(getattr(self, name), dtype=np.float64)
+            if v.shape != (3,) or not np.isfinite(v).all() or abs(np.linalg.norm(v) - 1.0) > 1e-6:
+                raise ValueError(f"gravity prior {name}: expected a unit 3-vector, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        for name in ("sigma_rad", "residual_inflation"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"gravity prior {name}: expected a positive number, got {v!r}")
+
+
+@dataclass(frozen=True)
 class AlignResult:
     """Outcome of :func:`align` (statistics of the finest level at the final estimate).
 
@@ -129,11 +166,15 @@ class _Linearisation:
 
 
 class _Problem:
-    """One pyramid level's residuals and normal equations over the unknowns ``columns``."""
+    """One pyramid level's residuals and normal equations over the unknowns ``columns``
+    (``(v, w)`` always first), with the gravity prior when given: ``down_keyframe`` the map's
+    down axis in the keyframe camera frame."""
 
     def __init__(self, ref: KeyframeLevel, frame: PyramidLevel, level: int, camera: PinholeCamera,
-                 config: AlignConfig) -> None:
+                 config: AlignConfig, gravity: GravityPrior | None = None, down_keyframe: np.ndarray | None = None) -> None:
         self.ref, self.frame, self.camera, self.config = ref, frame, camera, config
+        self.gravity, self.down_keyframe = gravity, down_keyframe
+        self.prior_weight = 0.0
         self.scale = float(1 << level)
         self.columns = config.columns(level)
         depth = -ref.points[:, 2]
@@ -169,7 +210,29 @@ class _Problem:
         jac[:, 7] = -1.0
         jac = jac[:, self.columns]
         jw = jac * weight[:, None]
-        return _Linearisation(cost, jw.T @ jac, jw.T @ r, r, weight, valid)
+        lin = _Linearisation(cost, jw.T @ jac, jw.T @ r, r, weight, valid)
+        if self.gravity is not None and self.prior_weight > 0:
+            self._add_gravity(lin, t_ck)
+        return lin
+
+    def weigh_prior(self, lin: _Linearisation, t_ck: np.ndarray) -> None:
+        """Fix the gravity prior's weight for this level from the residual variance of ``lin``
+        (the level's first linearisation at ``t_ck``, without the prior) and add the prior to it."""
+        if self.gravity is None:
+            return
+        n = int(lin.valid.sum())
+        variance = float((lin.weight[lin.valid] * lin.residual[lin.valid] ** 2).sum() / max(n, 1))
+        self.prior_weight = self.gravity.residual_inflation * max(variance, 1e-12) / self.gravity.sigma_rad ** 2
+        self._add_gravity(lin, t_ck)
+
+    def _add_gravity(self, lin: _Linearisation, t_ck: np.ndarray) -> None:
+        a = t_ck[:3, :3] @ self.down_keyframe  # R^T d: the map's down axis in the current camera frame
+        r = a - self.gravity.down_camera
+        j = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])  # [a]_x
+        lam = self.prior_weight
+        lin.cost += 0.5 * lam * float(r @ r)
+        lin.hessian[3:6, 3:6] += lam * j.T @ j
+        lin.gradient[3:6] += lam * j.T @ r
 
     def step(self, lin: _Linearisation, lam: float) -> np.ndarray:
         """The damped step as a full ``(v, w, a, b)`` 8-vector (zeros for fixed unknowns)."""
@@ -199,9 +262,11 @@ def _apply(t_ck: np.ndarray, exposure: np.ndarray, d: np.ndarray) -> tuple[np.nd
 
 
 def align(keyframe: Keyframe, frame: Pyramid, camera: PinholeCamera, c2w_init: np.ndarray,
-          exposure_init: tuple[float, float] = (1.0, 0.0), config: AlignConfig = AlignConfig()) -> AlignResult:
+          exposure_init: tuple[float, float] = (1.0, 0.0), config: AlignConfig = AlignConfig(),
+          gravity: GravityPrior | None = None) -> AlignResult:
     """Align ``frame`` (the pyramid of the observed, undistorted image of ``camera``) to
-    ``keyframe`` starting from ``c2w_init`` (3, 4) metric DRB and ``exposure_init`` ``(a, b)``.
+    ``keyframe`` starting from ``c2w_init`` (3, 4) metric DRB and ``exposure_init`` ``(a, b)``,
+    with the autopilot's ``gravity`` as a tilt prior when given (see the module docstring).
 
     The pyramid needs at least as many levels as the keyframe, and ``config.iterations`` one
     entry per keyframe level. Never raises on bad image content: look at the result's
@@ -218,14 +283,16 @@ def align(keyframe: Keyframe, frame: Pyramid, camera: PinholeCamera, c2w_init: n
     t_wk = _homogeneous(keyframe.c2w)
     t_ck = np.linalg.inv(_homogeneous(init)) @ t_wk
     exposure = np.array([float(x) for x in exposure_init])
+    down_keyframe = None if gravity is None else keyframe.c2w[:, :3].T @ gravity.down_map
     iterations = [0] * n_levels
     converged = False
     for level in reversed(range(n_levels)):  # ends on level 0: ``lin`` is the finest level's
-        problem = _Problem(keyframe.levels[level], frame.levels[level], level, camera, config)
+        problem = _Problem(keyframe.levels[level], frame.levels[level], level, camera, config, gravity, down_keyframe)
         lin = problem.linearise(t_ck, exposure)
         converged = False
         if lin.valid.sum() < config.min_points:
             continue
+        problem.weigh_prior(lin, t_ck)
         t_ck, exposure, lin, iterations[level], converged = _solve_level(problem, lin, t_ck, exposure, config.iterations[level])
     return _result(keyframe, lin, t_wk @ np.linalg.inv(t_ck), exposure, tuple(iterations), converged, config)
 

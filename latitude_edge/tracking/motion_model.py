@@ -2,21 +2,32 @@
 
 Frames and units: poses are metric DRB c2w (3, 4) (camera x right, y up, z back); times are
 microseconds in the clock the frames are stamped in (the caller converts the autopilot's
-``time_boot_ms`` with its TIMESYNC offset before handing samples over).
+``time_boot_ms`` with its TIMESYNC offset, or stamps samples on arrival, before handing them over).
 
 - *Constant velocity* (decoupled, as a multirotor flies): from the last two accepted
   estimates ``(t1, T1)``, ``(t2, T2)``, the world-frame linear velocity
   ``(p2 - p1) / (t2 - t1)`` and angular velocity ``log(R2 R1^T) / (t2 - t1)``, extrapolated
   from ``T2``. With one estimate, or two further apart than ``max_gap_us``, the pose is held.
-- *Autopilot*, when its samples bracket (or lie within ``tolerance_us`` of) both ``t2`` and the
-  prediction time: ATTITUDE ``(roll, pitch, yaw)`` (body FRD -> NED) replaces the predicted
-  rotation by ``R2`` times the *body-frame* increment ``R_nb(t2)^T R_nb(t)`` carried to the
-  camera through the mount rotation ``r_body_camera``; LOCAL_POSITION_NED ``(x, y, z)``
-  replaces the position increment. Only increments are used, so the autopilot's local origin
-  does not matter, and neither does a constant error of its attitude (e.g. a compass yaw
-  offset) for the rotation; the position increment is rotated by such a yaw error (1 m of
-  motion under a 10 degree error: 0.17 m), and the lever arm between body and camera is
-  ignored. Samples are interpolated linearly (rotations geodesically).
+- *Autopilot*, when its samples cover both ``t2`` and the prediction time: ATTITUDE
+  ``(roll, pitch, yaw)`` (body FRD -> NED) replaces the predicted rotation by ``R2`` times the
+  *body-frame* increment ``R_nb(t2)^T R_nb(t)`` carried to the camera through the mount
+  rotation ``r_body_camera``; LOCAL_POSITION_NED ``(x, y, z)`` replaces the position increment
+  (*delta odometry*: the relative motion between the two instants from the autopilot's own
+  estimate, never its absolute position). Only increments are used, so the autopilot's local
+  origin does not matter, nor does a constant error of its heading (e.g. a compass offset): the
+  autopilot's LOCAL_POSITION_NED and ATTITUDE share its heading, so with attitude at ``t2`` the
+  position increment is turned by the heading difference between ``T2`` (through the mount)
+  and the autopilot's attitude at ``t2``, which puts it into the map's north. The lever arm
+  between body and camera is ignored (a few centimetres of rotation-induced motion).
+- *Coverage*: attitude samples are interpolated (geodesically), and outside their span the
+  nearest end counts within ``tolerance_us``. Position samples with velocities (LOCAL_POSITION_NED
+  carries ``vx, vy, vz``) are interpolated and extrapolated along the end's velocity up to
+  ``extrapolate_us`` outside their span; without velocities, as attitude. A position sample
+  that disagrees with the one before it by more than ``jump_tolerance_m`` beyond what their
+  velocities explain is a *reset* of the autopilot's estimate (e.g. snapped to our first pose):
+  the samples before it are forgotten, so no increment ever spans a reset.
+- *Gravity*: :meth:`MotionModel.gravity_camera` gives the down direction in the camera axes
+  from the autopilot's roll and pitch at a time (the aligner's tilt prior).
 """
 
 from __future__ import annotations
@@ -69,30 +80,47 @@ def _check_time(t_us: int, where: str) -> int:
 
 
 class _Samples:
-    """Time-ordered autopilot samples (rotations (3, 3) or positions (3,)); older-than-last
-    arrivals are dropped."""
+    """Time-ordered autopilot samples (rotations (3, 3) or positions (3,), the latter with
+    optional velocities (3,)); older-than-last arrivals are dropped."""
 
     def __init__(self, capacity: int, rotation: bool) -> None:
         self.t: deque[int] = deque(maxlen=capacity)
         self.v: deque[np.ndarray] = deque(maxlen=capacity)
+        self.rate: deque[np.ndarray | None] = deque(maxlen=capacity)
         self.rotation = rotation
+        self.floor_us: int | None = None  # no sample stands for a time before this (a reset)
 
-    def add(self, t_us: int, value: np.ndarray) -> None:
+    def add(self, t_us: int, value: np.ndarray, rate: np.ndarray | None = None) -> bool:
+        """Append a sample; False (and dropped) when it is not newer than the last one."""
         if self.t and t_us <= self.t[-1]:
-            return
+            return False
         self.t.append(t_us)
         self.v.append(value)
+        self.rate.append(rate)
+        return True
 
-    def at(self, t_us: int, tolerance_us: int) -> np.ndarray | None:
-        """The interpolated sample at ``t_us``; the nearest end within ``tolerance_us`` outside
-        the buffered span; ``None`` beyond."""
-        if not self.t:
+    def clear_before_last(self) -> None:
+        """Keep only the newest sample, the first after a discontinuity: it stands for no earlier time."""
+        for q in (self.t, self.v, self.rate):
+            last = q[-1]
+            q.clear()
+            q.append(last)
+        self.floor_us = self.t[-1]
+
+    def at(self, t_us: int, tolerance_us: int, extrapolate_us: int = 0) -> np.ndarray | None:
+        """The interpolated sample at ``t_us``; outside the buffered span, the end sample moved
+        along its rate (positions with velocities) within ``extrapolate_us``, else the end sample
+        itself within ``tolerance_us``; ``None`` beyond, and before a discontinuity's first sample."""
+        if not self.t or (self.floor_us is not None and t_us < self.floor_us):
             return None
         ts = np.fromiter(self.t, dtype=np.int64, count=len(self.t))
-        if t_us <= ts[0]:
-            return self.v[0] if ts[0] - t_us <= tolerance_us else None
-        if t_us >= ts[-1]:
-            return self.v[-1] if t_us - ts[-1] <= tolerance_us else None
+        if t_us <= ts[0] or t_us >= ts[-1]:
+            end = 0 if t_us <= ts[0] else -1
+            dt_us = t_us - int(ts[end])
+            rate = self.rate[end]
+            if rate is not None and abs(dt_us) <= extrapolate_us:
+                return self.v[end] + rate * (dt_us * 1e-6)
+            return self.v[end] if abs(dt_us) <= tolerance_us else None
         i = int(np.searchsorted(ts, t_us, side="right"))
         s = (t_us - ts[i - 1]) / (ts[i] - ts[i - 1])
         a, b = self.v[i - 1], self.v[i]
@@ -106,17 +134,26 @@ class MotionModel:
 
     ``r_ned_drb`` (3, 3): DRB -> NED (:class:`~latitude_edge.frames.GeoReference`);
     ``r_body_camera`` (3, 3): camera axes (x right, y up, z back) -> body FRD axes, the mount
-    rotation from the daemon's config, needed for attitude samples; ``max_gap_us``: the largest spacing of two estimates a velocity is taken from;
-    ``tolerance_us``: how far outside its buffered span an autopilot sample still counts;
-    ``capacity``: autopilot samples kept per kind.
+    rotation from the daemon's config, needed for attitude samples; ``max_gap_us``: the largest
+    spacing of two estimates a velocity is taken from; ``tolerance_us``: how far outside its
+    buffered span an autopilot sample still counts; ``extrapolate_us``: how far a position
+    sample with a velocity is extrapolated; ``jump_tolerance_m``: the position discontinuity
+    that counts as a reset of the autopilot's estimate; ``capacity``: autopilot samples kept per
+    kind (enough to bridge a global fix: at 10 Hz, 2048 samples are 200 s).
     """
 
     def __init__(self, r_ned_drb: np.ndarray = R_NED_DRB_SOUTH_BACK, r_body_camera: np.ndarray | None = None,
-                 max_gap_us: int = 1_000_000, tolerance_us: int = 50_000, capacity: int = 512) -> None:
+                 max_gap_us: int = 1_000_000, tolerance_us: int = 50_000, capacity: int = 2048,
+                 extrapolate_us: int = 300_000, jump_tolerance_m: float = 0.5) -> None:
         self.r_ned_drb = _rotation(r_ned_drb, "r_ned_drb")
         self.r_body_camera = None if r_body_camera is None else _rotation(r_body_camera, "r_body_camera")
         self.max_gap_us = _check_time(max_gap_us, "max_gap_us")
         self.tolerance_us = _check_time(tolerance_us, "tolerance_us")
+        self.extrapolate_us = _check_time(extrapolate_us, "extrapolate_us")
+        if isinstance(jump_tolerance_m, bool) or not (isinstance(jump_tolerance_m, (int, float)) and jump_tolerance_m > 0):
+            raise ValueError(f"jump_tolerance_m: expected a positive number of metres, got {jump_tolerance_m!r}")
+        self.jump_tolerance_m = float(jump_tolerance_m)
+        self.autopilot_resets = 0
         self._estimates: deque[tuple[int, np.ndarray]] = deque(maxlen=2)
         self._attitude = _Samples(capacity, rotation=True)
         self._position = _Samples(capacity, rotation=False)
@@ -149,12 +186,49 @@ class MotionModel:
             raise ValueError(f"attitude: expected finite roll, pitch, yaw, got {rpy.tolist()}")
         self._attitude.add(_check_time(t_us, "attitude t_us"), euler321_to_matrix(torch.from_numpy(rpy)).numpy())
 
-    def add_local_position(self, t_us: int, x: float, y: float, z: float) -> None:
-        """MAVLink LOCAL_POSITION_NED at ``t_us``: north, east, down metres."""
+    def add_local_position(self, t_us: int, x: float, y: float, z: float,
+                           velocity: tuple[float, float, float] | None = None) -> None:
+        """MAVLink LOCAL_POSITION_NED at ``t_us``: north, east, down metres, and optionally its
+        ``(vx, vy, vz)`` m/s (extrapolation and reset detection, see the module docstring)."""
         ned = np.array([x, y, z], dtype=np.float64)
         if not np.isfinite(ned).all():
             raise ValueError(f"local position: expected finite x, y, z, got {ned.tolist()}")
-        self._position.add(_check_time(t_us, "local position t_us"), ned)
+        rate = None
+        if velocity is not None:
+            rate = np.array(velocity, dtype=np.float64)
+            if rate.shape != (3,) or not np.isfinite(rate).all():
+                raise ValueError(f"local position velocity: expected finite vx, vy, vz, got {velocity!r}")
+        samples = self._position
+        before = (samples.t[-1], samples.v[-1], samples.rate[-1]) if samples.t else None
+        if not samples.add(_check_time(t_us, "local position t_us"), ned, rate) or before is None:
+            return
+        t0, p0, v0 = before
+        if rate is None or v0 is None:
+            return
+        expected = p0 + 0.5 * (v0 + rate) * ((t_us - t0) * 1e-6)
+        if np.linalg.norm(ned - expected) > self.jump_tolerance_m:
+            samples.clear_before_last()
+            self.autopilot_resets += 1
+
+    def gravity_camera(self, t_us: int) -> np.ndarray | None:
+        """The down direction (3,) in the camera axes at ``t_us`` from the autopilot's roll and
+        pitch (the mount's ``r_body_camera``), or ``None`` without an attitude sample there."""
+        att = self._attitude.at(_check_time(t_us, "gravity t_us"), self.tolerance_us)
+        if att is None:
+            return None
+        return self.r_body_camera.T @ att[2]  # R_bc^T R_nb^T e_down; row 2 of R_nb is R_nb^T e_down
+
+    def _heading_correction(self, t2: int, r2: np.ndarray) -> np.ndarray:
+        """Rotation (3, 3, NED) from the autopilot's heading frame to the map's at ``t2``: about
+        down by (heading of ``r2`` through the mount) - (the autopilot's heading); identity
+        without attitude at ``t2``."""
+        att = self._attitude.at(t2, self.tolerance_us) if self.r_body_camera is not None else None
+        if att is None:
+            return np.eye(3)
+        ours = self.r_ned_drb @ r2 @ self.r_body_camera.T
+        d = np.arctan2(ours[1, 0], ours[0, 0]) - np.arctan2(att[1, 0], att[0, 0])
+        c, s = np.cos(d), np.sin(d)
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
     def predict(self, t_us: int) -> Prediction:
         """The pose at ``t_us``; raises ``ValueError`` before the first estimate."""
@@ -176,8 +250,9 @@ class MotionModel:
             c = self.r_body_camera
             rot = r2 @ c.T @ att_then.T @ att_now @ c
             rot_src = SOURCE_ATTITUDE
-        pos_then, pos_now = self._position.at(t2, self.tolerance_us), self._position.at(t, self.tolerance_us)
+        pos_then = self._position.at(t2, self.tolerance_us, self.extrapolate_us)
+        pos_now = self._position.at(t, self.tolerance_us, self.extrapolate_us)
         if pos_then is not None and pos_now is not None:
-            trans = p2 + self.r_ned_drb.T @ (pos_now - pos_then)
+            trans = p2 + self.r_ned_drb.T @ self._heading_correction(t2, r2) @ (pos_now - pos_then)
             trans_src = SOURCE_POSITION
         return Prediction(t, np.concatenate([rot, trans[:, None]], 1), rot_src, trans_src)

@@ -23,6 +23,20 @@ are not independent (a patch shares its render error, neighbouring pixels their 
 raw figure is optimistic; on the synthetic fly-by of the tests the errors are 2-4 raw standard
 deviations, hence the default variance factor 9 (calibrate it on real flights).
 
+Gravity: when the motion model has the autopilot's attitude at the frame's time, its roll and
+pitch are a tilt prior of standard deviation ``gravity_sigma_deg`` in the alignment
+(:class:`~.aligner.GravityPrior`, weighed with ``covariance_inflation``): a nadir view cannot
+tell tilt from a sideways shift, and a blurry map biases the pose along that ambiguity.
+
+Catching up (:meth:`Tracker.relocate`): a global fix takes seconds to tens of seconds, so the
+next frame is far from the fix's keyframe. The caller predicts the frame's pose over the gap
+(:meth:`Tracker.predict`: the autopilot's delta odometry), renders a keyframe there with the
+frame as guide, and :meth:`Tracker.relocate` aligns the frame to it from a grid of starts
+around the prediction (horizontal offsets ``relocate_spacing_m`` apart within
+``relocate_radius_m``: the odometry's error grows with the distance flown, the aligner's basin
+does not), keeps the best (lowest RMS), and gates it like a tracked frame, the prediction
+check widened by the search radius.
+
 After an accepted frame the keyframe is re-rendered at the new pose (the frame is the guide)
 when the pose left the keyframe by ``renew_translation_m`` / ``renew_rotation_deg``, the RMS
 residual grew past ``renew_rms_growth`` times the first one on this keyframe, or fewer than
@@ -44,7 +58,7 @@ import torch
 
 from ..camera import PinholeCamera
 from ..geometry import geodesic_angle
-from .aligner import AlignConfig, AlignResult, align
+from .aligner import AlignConfig, AlignResult, GravityPrior, align
 from .covariance import camera_to_map, condition_number, marginal_information, pose_covariance, standard_deviations
 from .keyframe import Keyframe, KeyframeConfig
 from .motion_model import MotionModel, Prediction
@@ -79,6 +93,9 @@ class TrackerConfig:
     gate_translation_m: float = 5.0
     gate_rotation_deg: float = 5.0
     covariance_inflation: float = 9.0
+    gravity_sigma_deg: float = 0.1
+    relocate_radius_m: float = 3.0
+    relocate_spacing_m: float = 1.5
     renew_inline: bool = True
 
     def __post_init__(self) -> None:
@@ -86,7 +103,8 @@ class TrackerConfig:
             raise ValueError(f"tracker.align.iterations: expected {self.keyframe.levels} entries (keyframe.levels), "
                              f"got {len(self.align.iterations)}")
         for name in ("renew_translation_m", "renew_rotation_deg", "renew_rms_growth", "max_rms", "max_condition",
-                     "max_sigma_m", "max_sigma_deg", "gate_translation_m", "gate_rotation_deg", "covariance_inflation"):
+                     "max_sigma_m", "max_sigma_deg", "gate_translation_m", "gate_rotation_deg", "covariance_inflation",
+                     "gravity_sigma_deg", "relocate_spacing_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ValueError(f"tracker.{name}: expected a positive number, got {v!r}")
@@ -96,6 +114,8 @@ class TrackerConfig:
                 raise ValueError(f"tracker.{name}: expected a fraction in [0, 1], got {v!r}")
         if isinstance(self.min_points, bool) or not isinstance(self.min_points, int) or self.min_points < 1:
             raise ValueError(f"tracker.min_points: expected a positive integer, got {self.min_points!r}")
+        if isinstance(self.relocate_radius_m, bool) or not (isinstance(self.relocate_radius_m, (int, float)) and self.relocate_radius_m >= 0):
+            raise ValueError(f"tracker.relocate_radius_m: expected a non-negative number, got {self.relocate_radius_m!r}")
         lo, hi = self.gain_range
         if not 0 < lo < 1 < hi:
             raise ValueError(f"tracker.gain_range: expected (low, high) with 0 < low < 1 < high, got {self.gain_range!r}")
@@ -110,7 +130,8 @@ class TrackResult:
     logs only); ``prediction`` the motion-model prior; ``covariance_camera`` / ``covariance_map``
     (6, 6) (:mod:`.covariance` conventions, inflated); ``alignment`` the aligner's statistics;
     ``keyframe_renewed`` (rendered inline) / ``keyframe_requested`` (a new :class:`KeyframeRequest`);
-    ``timings_s`` seconds per stage (``pyramid``, ``align``, ``keyframe``).
+    ``timings_s`` seconds per stage (``pyramid``, ``align``, ``keyframe``; :meth:`Tracker.relocate`: ``align``
+    over all its starts, ``keyframe``).
     """
 
     t_us: int
@@ -143,6 +164,16 @@ def pose_difference(c2w_a: np.ndarray, c2w_b: np.ndarray) -> tuple[float, float]
     return float(np.linalg.norm(c2w_a[:, 3] - c2w_b[:, 3])), float(np.degrees(float(angle)))
 
 
+def gravity_prior(motion: MotionModel, config: TrackerConfig, t_us: int) -> GravityPrior | None:
+    """The tilt prior at ``t_us`` from ``motion``'s autopilot attitude (``config.gravity_sigma_deg``,
+    weighed with ``config.covariance_inflation``), or ``None`` without attitude there."""
+    down = motion.gravity_camera(t_us)
+    if down is None:
+        return None
+    return GravityPrior(down / np.linalg.norm(down), motion.r_ned_drb[2], np.radians(config.gravity_sigma_deg),
+                        config.covariance_inflation)
+
+
 class Tracker:
     """Tracks frames of ``camera`` against keyframes from ``source`` (see the module docstring).
 
@@ -164,7 +195,8 @@ class Tracker:
         """Whether :meth:`start` has given the tracker a keyframe."""
         return self.keyframe is not None
 
-    def _pyramid(self, image: np.ndarray) -> Pyramid:
+    def pyramid(self, image: np.ndarray) -> Pyramid:
+        """The frame's pyramid (``image`` (H, W, 3) of :attr:`camera`; ``ValueError`` otherwise)."""
         shape = np.shape(image)
         if len(shape) < 2 or shape[:2] != (self.camera.height, self.camera.width):
             raise ValueError(f"frame: expected a {self.camera.width}x{self.camera.height} image, got shape {shape}")
@@ -181,30 +213,74 @@ class Tracker:
         the motion history and any keyframe request, render a keyframe there (inline, whatever
         ``renew_inline`` says). Returns the keyframe."""
         pose = np.asarray(c2w, dtype=np.float64)
-        pyramid = self._pyramid(image)
+        pyramid = self.pyramid(image)
         self.motion.reset()
         self.motion.add_estimate(t_us, pose)
         self.exposure = (float(exposure[0]), float(exposure[1]))
         self.set_keyframe(self.source(self.camera, pose, pyramid))
         return self.keyframe
 
+    def predict(self, t_us: int) -> Prediction:
+        """The motion model's pose at ``t_us`` (after the last accepted frame; ``ValueError`` otherwise)."""
+        last_t = self.motion.last[0] if self.motion.last else -1
+        if t_us <= last_t:
+            raise ValueError(f"frame t_us: expected a time after the last accepted frame ({last_t}), got {t_us}")
+        return self.motion.predict(t_us)
+
     def track(self, t_us: int, image: np.ndarray) -> TrackResult:
         """Track one frame (see the module docstring); raises ``RuntimeError`` before :meth:`start`."""
         if self.keyframe is None:
             raise RuntimeError("tracker: call start() with a global fix before track()")
-        cfg = self.config
-        last_t = self.motion.last[0] if self.motion.last else -1
-        if t_us <= last_t:
-            raise ValueError(f"frame t_us: expected a time after the last accepted frame ({last_t}), got {t_us}")
         t0 = time.perf_counter()
-        prediction = self.motion.predict(t_us)
-        pyramid = self._pyramid(image)
+        prediction = self.predict(t_us)
+        pyramid = self.pyramid(image)
         t1 = time.perf_counter()
-        result = align(self.keyframe, pyramid, self.camera, prediction.c2w, self.exposure, cfg.align)
+        result = align(self.keyframe, pyramid, self.camera, prediction.c2w, self.exposure, self.config.align,
+                       gravity_prior(self.motion, self.config, t_us))
+        return self._accept(t_us, pyramid, prediction, result, 0.0, {"pyramid": t1 - t0, "align": time.perf_counter() - t1})
+
+    def relocate(self, t_us: int, pyramid: Pyramid, keyframe: Keyframe, prediction: Prediction) -> TrackResult:
+        """Catch up after a slow global fix (see the module docstring): install ``keyframe``
+        (rendered at ``prediction.c2w`` with ``pyramid``, the frame's, as guide), align the frame
+        from the grid of starts around the prediction, gate and accept the best like :meth:`track`."""
+        if not self.active:
+            raise RuntimeError("tracker: call start() with a global fix before relocate()")
+        t0 = time.perf_counter()
+        self.set_keyframe(keyframe)
+        gravity = gravity_prior(self.motion, self.config, t_us)
+        best = None
+        for offset in self._search_offsets():
+            start = prediction.c2w.copy()
+            start[:, 3] += offset
+            result = align(keyframe, pyramid, self.camera, start, self.exposure, self.config.align, gravity)
+            if result.points >= self.config.min_points and (best is None or result.rms < best.rms):
+                best = result
+        if best is None:
+            best = result
+        return self._accept(t_us, pyramid, prediction, best, self.config.relocate_radius_m, {"align": time.perf_counter() - t0})
+
+    def _search_offsets(self) -> list[np.ndarray]:
+        """Start offsets (metric DRB metres) of :meth:`relocate`: the prediction first, then a
+        square grid in the map's horizontal plane within ``relocate_radius_m``."""
+        cfg = self.config
+        down = self.motion.r_ned_drb[2]
+        e1 = np.cross(down, [0.0, 0.0, 1.0] if abs(down[2]) < 0.9 else [1.0, 0.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(down, e1)
+        n = int(cfg.relocate_radius_m // cfg.relocate_spacing_m)
+        steps = cfg.relocate_spacing_m * np.arange(-n, n + 1)
+        grid = [a * e1 + b * e2 for a in steps for b in steps if np.hypot(a, b) <= cfg.relocate_radius_m + 1e-9]
+        return [np.zeros(3)] + [g for g in grid if np.any(g != 0)]
+
+    def _accept(self, t_us: int, pyramid: Pyramid, prediction: Prediction, result: AlignResult, search_m: float,
+                timings: dict[str, float]) -> TrackResult:
+        """Gate ``result`` for the frame at ``t_us`` (the prediction check widened by ``search_m``),
+        and on success take it as the new estimate and look after the keyframe."""
+        cfg = self.config
+        t1 = time.perf_counter()
         cov_cam = cfg.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
         cov_map = camera_to_map(cov_cam, result.c2w)
-        t2 = time.perf_counter()
-        failures = self._gate(result, cov_cam, prediction)
+        failures = self._gate(result, cov_cam, prediction, search_m)
         renewed = requested = False
         if not failures:
             self.motion.add_estimate(t_us, result.c2w)
@@ -218,12 +294,10 @@ class Tracker:
                 else:
                     self.request = KeyframeRequest(t_us, result.c2w, pyramid)
                     requested = True
-        t3 = time.perf_counter()
         return TrackResult(t_us, not failures, failures, None if failures else result.c2w, result.c2w, prediction,
-                           cov_cam, cov_map, result, renewed, requested,
-                           {"pyramid": t1 - t0, "align": t2 - t1, "keyframe": t3 - t2})
+                           cov_cam, cov_map, result, renewed, requested, {**timings, "keyframe": time.perf_counter() - t1})
 
-    def _gate(self, result: AlignResult, cov_cam: np.ndarray, prediction: Prediction) -> tuple[str, ...]:
+    def _gate(self, result: AlignResult, cov_cam: np.ndarray, prediction: Prediction, search_m: float = 0.0) -> tuple[str, ...]:
         cfg = self.config
         failures = []
         if result.points < cfg.min_points:
@@ -240,7 +314,7 @@ class Tracker:
         if not cfg.gain_range[0] <= result.exposure[0] <= cfg.gain_range[1]:
             failures.append("exposure")
         moved_m, turned_deg = pose_difference(result.c2w, prediction.c2w)
-        if moved_m > cfg.gate_translation_m or turned_deg > cfg.gate_rotation_deg:
+        if moved_m > cfg.gate_translation_m + search_m or turned_deg > cfg.gate_rotation_deg:
             failures.append("prior")
         return tuple(failures)
 
