@@ -93,9 +93,9 @@ def test_autopilot_samples_reach_the_motion_model():
     body = motion.r_ned_drb @ PATH[0][:, :3] @ R_BODY_CAMERA.T
     heading = float(np.arctan2(body[1, 0], body[0, 0]))  # the autopilot's heading agrees with the estimate's
     for t in (900_000, 1_000_000, 1_100_000):
-        feed.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=0.0, pitch=0.0, yaw=heading + 0.1 * (t / 1e6 - 1.0)), t)
+        feed.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=0.0, pitch=0.0, yaw=heading + 0.1 * (t / 1e6 - 1.0), yawspeed=0.1), t)
         feed.on_mavlink_message("LOCAL_POSITION_NED", SimpleNamespace(x=t / 1e6, y=0.0, z=-50.0, vx=1.0, vy=0.0, vz=0.0), t)
-    feed.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=float("nan"), pitch=0.0, yaw=0.0), 1_200_000)
+    feed.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=float("nan"), pitch=0.0, yaw=0.0, yawspeed=0.0), 1_200_000)
     feed.on_mavlink_message("HEARTBEAT", SimpleNamespace(), 1_000_000)
     assert feed.drain(motion) == 6 and feed.drain(motion) == 0  # the NaN one is skipped
     p = motion.predict(1_100_000)

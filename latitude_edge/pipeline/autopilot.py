@@ -2,7 +2,8 @@
 
 The daemon's MAVLink link calls :meth:`AutopilotFeed.on_mavlink_message` for every message
 from the autopilot (on its I/O thread); ATTITUDE (body FRD -> NED 3-2-1 Euler angles, radians)
-and LOCAL_POSITION_NED (north, east, down metres and the velocity ``vx, vy, vz`` m/s) are queued, and the daemon thread moves
+(and its ``yawspeed``, rad/s) and LOCAL_POSITION_NED (north, east, down metres and the velocity
+``vx, vy, vz`` m/s) are queued, and the daemon thread moves
 them into the :class:`~latitude_edge.tracking.MotionModel` with :meth:`drain` before it
 predicts (the motion model is not thread-safe). Samples are stamped with their *arrival* time
 on the daemon clock (the clock of the frames' capture stamps), microseconds: the autopilot's
@@ -30,7 +31,7 @@ class AutopilotFeed:
     def on_mavlink_message(self, kind: str, msg: Any, received_us: int) -> None:
         """Queue ``msg`` (a pymavlink message of type ``kind``) received at ``received_us``."""
         if kind == "ATTITUDE":
-            self._queue.append((kind, int(received_us), (float(msg.roll), float(msg.pitch), float(msg.yaw))))
+            self._queue.append((kind, int(received_us), (float(msg.roll), float(msg.pitch), float(msg.yaw), float(msg.yawspeed))))
         elif kind == "LOCAL_POSITION_NED":
             self._queue.append((kind, int(received_us), (float(msg.x), float(msg.y), float(msg.z),
                                                          float(msg.vx), float(msg.vy), float(msg.vz))))
@@ -43,7 +44,7 @@ class AutopilotFeed:
             kind, t_us, values = self._queue.popleft()
             try:
                 if kind == "ATTITUDE":
-                    motion.add_attitude(t_us, *values)
+                    motion.add_attitude(t_us, *values[:3], yaw_rate=values[3])
                 else:
                     motion.add_local_position(t_us, *values[:3], velocity=values[3:])
             except ValueError:

@@ -23,7 +23,19 @@ learns the sender's address from its datagrams and plays a copter's flight contr
 
 Its filter (:mod:`.emulator_ekf`) is predicted at ``imu_hz`` from the vehicle's true
 acceleration and heading rate plus a constant bias and white noise (seeded), so its estimate
-drifts without vision and can be compared with the truth.
+drifts without vision and can be compared with the truth. ATTITUDE's roll and pitch are the
+vehicle's plus ``attitude_bias_deg`` and white ``attitude_noise_deg`` (an AHRS levels to a
+fraction of a degree, not exactly).
+
+With ``odometry`` (:class:`OdometryParams`) the copter also has a velocity sensor (optical flow
+and a rangefinder: ``EK3_SRC1_VELXY = 5``) and a compass: the filter fuses their readings at
+``odometry.rate_hz`` (the velocity with a horizontal scale error, rotated by the filter's
+heading error as a body-frame sensor is; the compass with a constant offset) and dead-reckons a
+relative position from boot, which it sends as LOCAL_POSITION_NED from then on (the origin is
+where it booted, the heading the compass's), as ArduPilot does in relative aiding. The first
+vision pose snaps position and heading to the map frame (a position-source change: the
+LOCAL_POSITION_NED stream jumps there); the compass is not used after it (``EK3_SRC1_YAW = 6``).
+The filter's estimate is recorded against the truth only once it is absolute.
 
 Times: integer microseconds on the daemon clock (:class:`~.sim_clock.SimClock`), which is also
 what the checker's arrival times use. Positions local NED metres, angles radians.
@@ -54,12 +66,29 @@ _MAX_DATAGRAM = 65535
 
 
 @dataclass(frozen=True)
+class OdometryParams:
+    """The velocity sensor and compass of a copter flying without GPS (see the module docstring).
+
+    ``rate_hz``: readings per second; ``velocity_noise_m_s``: white noise per axis;
+    ``scale_error``: horizontal velocity scale error (flow scaled by the rangefinder's error);
+    ``compass_offset_deg`` / ``compass_noise_deg``: heading error and noise of the compass.
+    """
+
+    rate_hz: float = 10.0
+    velocity_noise_m_s: float = 0.1
+    scale_error: float = 0.01
+    compass_offset_deg: float = 3.0
+    compass_noise_deg: float = 1.0
+
+
+@dataclass(frozen=True)
 class EmulatorParams:
     """Autopilot parameters, message rates and the simulated IMU.
 
     ``rules``: what the consumer-side checker expects (its ``latency_min_ms`` is VISO_DELAY_MS,
     ``viso_pos_m_nse``/``viso_yaw_m_nse`` the noise floors). ``viso_pos_body_m``: VISO_POS_X/Y/Z
-    (body FRD, metres): zero when the sender reports the vehicle point.
+    (body FRD, metres): zero when the sender reports the vehicle point. ``odometry``: the
+    velocity sensor and compass, or ``None`` (IMU only: no LOCAL_POSITION_NED before vision).
     """
 
     rules: VpeRuleParams = field(default_factory=VpeRuleParams)
@@ -76,6 +105,9 @@ class EmulatorParams:
     estimate_log_hz: float = 10.0
     accel_bias_m_s2: tuple[float, float, float] = (0.04, -0.03, 0.02)
     gyro_bias_rad_s: float = 0.002
+    attitude_bias_deg: tuple[float, float] = (0.05, -0.05)
+    attitude_noise_deg: float = 0.03
+    odometry: OdometryParams | None = None
     filter: FilterParams = field(default_factory=FilterParams)
 
 
@@ -366,9 +398,11 @@ class AutopilotEmulator:
         accel = state.acceleration_ned_m_s2 + np.asarray(p.accel_bias_m_s2) + self._rng.normal(0.0, p.filter.accel_noise_m_s2, 3)
         yaw_rate = state.yaw_rate_rad_s + p.gyro_bias_rad_s + self._rng.normal(0.0, p.filter.gyro_noise_rad_s)
         b.filter.predict(now, accel, yaw_rate)
+        if p.odometry is not None and self._due(b, "odometry", now, p.odometry.rate_hz):
+            self._aid(b, state)
         self._update_health(b, now)
         est = b.filter.estimate()
-        if self._due(b, "estimate", now, p.estimate_log_hz) and est is not None:
+        if self._due(b, "estimate", now, p.estimate_log_hz) and est is not None and b.filter.position_initialised:
             err_yaw = heading_error_deg(est.yaw_rad, state.r_ned_body) if b.filter.yaw_initialised else math.nan
             self._estimates.append(EstimateRecord(b.index, now, tuple(est.position_ned_m.tolist()), est.yaw_rad,
                                                   float(np.linalg.norm(est.position_ned_m - state.position_ned_m)), err_yaw))
@@ -380,7 +414,8 @@ class AutopilotEmulator:
                                                  mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, mavlink2.MAV_STATE_ACTIVE))
         if self._due(b, "attitude", now, p.attitude_hz):
             yaw = est.yaw_rad if est is not None and b.filter.yaw_initialised else wrap_angle(state.yaw_rad)
-            roll, pitch, _ = state.rpy_rad
+            tilt_error = np.radians(np.asarray(p.attitude_bias_deg) + self._rng.normal(0.0, p.attitude_noise_deg, 2))
+            roll, pitch = state.rpy_rad[:2] + tilt_error
             self._send(b, b.mav.attitude_encode(boot_ms, float(roll), float(pitch), float(yaw), 0.0, 0.0, state.yaw_rate_rad_s))
         if est is not None and self._due(b, "local_position", now, p.local_position_hz):
             self._send(b, b.mav.local_position_ned_encode(boot_ms, *(float(v) for v in est.position_ned_m),
@@ -389,6 +424,20 @@ class AutopilotEmulator:
             ts1 = now * 1000
             b.checker.note_timesync_request(ts1, p.sysid, p.compid)
             self._send(b, b.mav.timesync_encode(0, ts1))
+
+    def _aid(self, b: _Boot, state) -> None:
+        """One reading of the velocity sensor and, before the first vision pose, the compass."""
+        o = self.params.odometry
+        f = b.filter
+        if not f.position_initialised:
+            f.fuse_heading(wrap_angle(state.yaw_rad + math.radians(o.compass_offset_deg + self._rng.normal(0.0, o.compass_noise_deg))),
+                           math.radians(o.compass_noise_deg))
+        est = f.estimate()
+        heading_error = 0.0 if est is None else wrap_angle(est.yaw_rad - state.yaw_rad)
+        c, s = math.cos(heading_error), math.sin(heading_error)
+        measured = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ (
+            state.velocity_ned_m_s * np.array([1.0 + o.scale_error, 1.0 + o.scale_error, 1.0]))
+        f.fuse_velocity(measured + self._rng.normal(0.0, o.velocity_noise_m_s, 3), o.velocity_noise_m_s)
 
     @staticmethod
     def _due(b: _Boot, what: str, now: int, rate_hz: float) -> bool:

@@ -8,12 +8,17 @@ linear, so this is a plain Kalman filter:
 
 predicted from IMU-like samples ``a_m`` (NED acceleration, m/s^2) and ``w_m`` (heading rate,
 rad/s), and corrected by external-navigation poses (position + yaw) with the noise the caller
-derives from the VISION_POSITION_ESTIMATE covariance.
+derives from the VISION_POSITION_ESTIMATE covariance, and optionally by *aiding* at the newest
+step: velocity measurements (an optical-flow sensor, :meth:`NavFilter.fuse_velocity`) and
+compass headings (:meth:`NavFilter.fuse_heading`). With velocity aiding the filter dead-reckons
+a *relative* position from where it booted (its estimate exists from then on); the first
+absolute pose snaps position and heading to it, as EKF3 resets to a new position source.
 
 Delayed measurements: every prediction step is kept for ``history_us``; a measurement for time
 ``t`` rewinds to the last step at or before ``t`` (the oldest one if ``t`` is older, as EKF3
 clamps to its oldest IMU sample), fuses there and replays the stored inputs up to now, which is
-exact for a linear filter. The innovation gate rejects position innovations beyond
+exact for a linear filter (aiding measurements are stored with their step and applied again on
+the way). The innovation gate rejects position innovations beyond
 ``gate_sigma`` standard deviations (horizontal and vertical tested apart, as EKF3's
 ``EK3_POS_I_GATE``). A reset (the first sample, or a ``reset_counter`` change) snaps position and
 heading to the measurement without gating, as EKF3's ``ResetPositionNE``/``ResetPositionD``.
@@ -55,6 +60,7 @@ class _Step:
     accel: np.ndarray
     yaw_rate: float
     dt_s: float
+    aiding: tuple[tuple[str, np.ndarray, float], ...] = ()  # ("velocity" | "heading", value, sigma) applied after the step
 
 
 @dataclass(frozen=True)
@@ -86,6 +92,7 @@ class NavFilter:
         self._history: deque[_Step] = deque()
         self.position_initialised = False
         self.yaw_initialised = False
+        self.velocity_aided = False
 
     def predict(self, t_us: int, accel_ned_m_s2: np.ndarray, yaw_rate_rad_s: float) -> None:
         """Advance to ``t_us`` with the IMU sample taken there (the first call only anchors time)."""
@@ -116,7 +123,8 @@ class NavFilter:
         x, p = step.x.copy(), step.p.copy()
         r_pos = position_sigma_m ** 2
         outcome = "fused"
-        if reset or not self.position_initialised:
+        reset = reset or not self.position_initialised  # the first absolute position snaps position and heading
+        if reset:
             x[_P], outcome = z, "reset"
             p[_P, :], p[:, _P] = 0.0, 0.0
             p[_P, _P] = np.eye(3) * r_pos
@@ -133,16 +141,50 @@ class NavFilter:
                 self.yaw_initialised = True
             elif outcome != "gated":
                 x, p = _update_yaw(x, p, yaw_rad, yaw_sigma_rad ** 2)
-        self._history[idx] = _Step(step.t_us, x, p, step.accel, step.yaw_rate, step.dt_s)
+        self._history[idx] = _Step(step.t_us, x, p, step.accel, step.yaw_rate, step.dt_s, step.aiding)
         for i in range(idx + 1, len(self._history)):
             s = self._history[i]
             x, p = self._propagate(x, p, s.accel, s.yaw_rate, s.dt_s)
-            self._history[i] = _Step(s.t_us, x, p, s.accel, s.yaw_rate, s.dt_s)
+            for kind, value, sigma in s.aiding:
+                x, p = self._aid(x, p, kind, value, sigma)
+            self._history[i] = _Step(s.t_us, x, p, s.accel, s.yaw_rate, s.dt_s, s.aiding)
         return outcome
 
+    def fuse_velocity(self, velocity_ned_m_s: np.ndarray, sigma_m_s: float) -> None:
+        """Fuse a velocity measurement (NED m/s, per-axis sigma) at the newest step."""
+        self._add_aiding("velocity", np.asarray(velocity_ned_m_s, dtype=np.float64), sigma_m_s)
+        self.velocity_aided = True
+
+    def fuse_heading(self, yaw_rad: float, sigma_rad: float) -> None:
+        """Fuse a compass heading (radians) at the newest step; the first one sets the heading."""
+        if not self._history:
+            raise RuntimeError("NavFilter.fuse_heading: predict() must run first")
+        if not self.yaw_initialised:
+            last = self._history[-1]
+            last.x[_YAW] = yaw_rad
+            last.p[_YAW, :], last.p[:, _YAW] = 0.0, 0.0
+            last.p[_YAW, _YAW] = sigma_rad ** 2
+            self.yaw_initialised = True
+            return
+        self._add_aiding("heading", np.array([yaw_rad]), sigma_rad)
+
+    def _add_aiding(self, kind: str, value: np.ndarray, sigma: float) -> None:
+        if not self._history:
+            raise RuntimeError(f"NavFilter.fuse_{kind}: predict() must run first")
+        last = self._history[-1]
+        x, p = self._aid(last.x, last.p, kind, value, sigma)
+        self._history[-1] = _Step(last.t_us, x, p, last.accel, last.yaw_rate, last.dt_s, last.aiding + ((kind, value, sigma),))
+
+    @staticmethod
+    def _aid(x: np.ndarray, p: np.ndarray, kind: str, value: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+        if kind == "heading":
+            return _update_yaw(x, p, float(value[0]), sigma ** 2)
+        return _update_velocity(x, p, value, sigma ** 2)
+
     def estimate(self) -> Estimate | None:
-        """The current estimate, or ``None`` until a position has been fused."""
-        if not self._history or not self.position_initialised:
+        """The current estimate, or ``None`` until a position has been fused (or, with velocity
+        aiding, dead-reckoned: see :attr:`position_initialised` for whether it is absolute)."""
+        if not self._history or not (self.position_initialised or self.velocity_aided):
             return None
         s = self._history[-1]
         return Estimate(s.t_us, s.x[_P].copy(), s.x[_V].copy(), wrap_angle(float(s.x[_YAW])),
@@ -192,6 +234,16 @@ def _update_position(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: float, gate
     x = x + k @ innovation
     p = (np.eye(_N) - k @ h) @ p
     return x, 0.5 * (p + p.T), False
+
+
+def _update_velocity(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    h = np.zeros((3, _N))
+    h[:, _V] = np.eye(3)
+    s = h @ p @ h.T + np.eye(3) * r
+    k = p @ h.T @ np.linalg.inv(s)
+    x = x + k @ (z - x[_V])
+    p = (np.eye(_N) - k @ h) @ p
+    return x, 0.5 * (p + p.T)
 
 
 def _update_yaw(x: np.ndarray, p: np.ndarray, yaw: float, r: float) -> tuple[np.ndarray, np.ndarray]:

@@ -144,7 +144,7 @@ class MotionModel:
 
     def __init__(self, r_ned_drb: np.ndarray = R_NED_DRB_SOUTH_BACK, r_body_camera: np.ndarray | None = None,
                  max_gap_us: int = 1_000_000, tolerance_us: int = 50_000, capacity: int = 2048,
-                 extrapolate_us: int = 300_000, jump_tolerance_m: float = 0.5) -> None:
+                 extrapolate_us: int = 300_000, jump_tolerance_m: float = 0.5, heading_jump_tolerance_deg: float = 1.0) -> None:
         self.r_ned_drb = _rotation(r_ned_drb, "r_ned_drb")
         self.r_body_camera = None if r_body_camera is None else _rotation(r_body_camera, "r_body_camera")
         self.max_gap_us = _check_time(max_gap_us, "max_gap_us")
@@ -153,6 +153,10 @@ class MotionModel:
         if isinstance(jump_tolerance_m, bool) or not (isinstance(jump_tolerance_m, (int, float)) and jump_tolerance_m > 0):
             raise ValueError(f"jump_tolerance_m: expected a positive number of metres, got {jump_tolerance_m!r}")
         self.jump_tolerance_m = float(jump_tolerance_m)
+        if isinstance(heading_jump_tolerance_deg, bool) or not (isinstance(heading_jump_tolerance_deg, (int, float))
+                                                                 and heading_jump_tolerance_deg > 0):
+            raise ValueError(f"heading_jump_tolerance_deg: expected a positive number of degrees, got {heading_jump_tolerance_deg!r}")
+        self.heading_jump_tolerance_rad = float(np.radians(heading_jump_tolerance_deg))
         self.autopilot_resets = 0
         self._estimates: deque[tuple[int, np.ndarray]] = deque(maxlen=2)
         self._attitude = _Samples(capacity, rotation=True)
@@ -177,14 +181,28 @@ class MotionModel:
             raise ValueError(f"estimate t_us: expected a time after {self._estimates[-1][0]}, got {t}")
         self._estimates.append((t, pose.copy()))
 
-    def add_attitude(self, t_us: int, roll: float, pitch: float, yaw: float) -> None:
-        """MAVLink ATTITUDE at ``t_us``: body FRD -> NED 3-2-1 Euler angles, radians."""
+    def add_attitude(self, t_us: int, roll: float, pitch: float, yaw: float, yaw_rate: float | None = None) -> None:
+        """MAVLink ATTITUDE at ``t_us``: body FRD -> NED 3-2-1 Euler angles, radians, and
+        optionally its ``yawspeed`` (rad/s; reset detection, see the module docstring)."""
         if self.r_body_camera is None:
             raise ValueError("attitude: the motion model needs r_body_camera (the camera mount) to use attitude samples")
         rpy = np.array([roll, pitch, yaw], dtype=np.float64)
-        if not np.isfinite(rpy).all():
-            raise ValueError(f"attitude: expected finite roll, pitch, yaw, got {rpy.tolist()}")
-        self._attitude.add(_check_time(t_us, "attitude t_us"), euler321_to_matrix(torch.from_numpy(rpy)).numpy())
+        if not np.isfinite(rpy).all() or (yaw_rate is not None and not np.isfinite(yaw_rate)):
+            raise ValueError(f"attitude: expected finite roll, pitch, yaw (and yaw rate), got {rpy.tolist()}, {yaw_rate!r}")
+        samples = self._attitude
+        before = (samples.t[-1], samples.v[-1], samples.rate[-1]) if samples.t else None
+        rate = None if yaw_rate is None else np.array([float(yaw_rate)])
+        t = _check_time(t_us, "attitude t_us")
+        if not samples.add(t, euler321_to_matrix(torch.from_numpy(rpy)).numpy(), rate) or before is None:
+            return
+        t0, r0, w0 = before
+        if rate is None or w0 is None:
+            return
+        turned = np.arctan2(samples.v[-1][1, 0], samples.v[-1][0, 0]) - np.arctan2(r0[1, 0], r0[0, 0])
+        unexplained = (turned - 0.5 * (w0[0] + rate[0]) * (t - t0) * 1e-6 + np.pi) % (2 * np.pi) - np.pi
+        if abs(unexplained) > self.heading_jump_tolerance_rad:
+            samples.clear_before_last()
+            self.autopilot_resets += 1
 
     def add_local_position(self, t_us: int, x: float, y: float, z: float,
                            velocity: tuple[float, float, float] | None = None) -> None:

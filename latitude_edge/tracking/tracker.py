@@ -34,7 +34,8 @@ next frame is far from the fix's keyframe. The caller predicts the frame's pose 
 frame as guide, and :meth:`Tracker.relocate` aligns the frame to it from a grid of starts
 around the prediction (horizontal offsets ``relocate_spacing_m`` apart within
 ``relocate_radius_m``: the odometry's error grows with the distance flown, the aligner's basin
-does not), keeps the best (lowest RMS), and gates it like a tracked frame, the prediction
+does not), keeps the best (passing the gate first, then the lowest RMS: a start may slide
+into a wrong, out-of-view-trimmed minimum) and gates it like a tracked frame, the prediction
 check widened by the search radius.
 
 After an accepted frame the keyframe is re-rendered at the new pose (the frame is the guide)
@@ -248,16 +249,16 @@ class Tracker:
         t0 = time.perf_counter()
         self.set_keyframe(keyframe)
         gravity = gravity_prior(self.motion, self.config, t_us)
-        best = None
+        radius = self.config.relocate_radius_m
+        candidates = []
         for offset in self._search_offsets():
             start = prediction.c2w.copy()
             start[:, 3] += offset
             result = align(keyframe, pyramid, self.camera, start, self.exposure, self.config.align, gravity)
-            if result.points >= self.config.min_points and (best is None or result.rms < best.rms):
-                best = result
-        if best is None:
-            best = result
-        return self._accept(t_us, pyramid, prediction, best, self.config.relocate_radius_m, {"align": time.perf_counter() - t0})
+            cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
+            candidates.append((bool(self._gate(result, cov_cam, prediction, radius)), result.rms, len(candidates), result))
+        best = min(candidates, key=lambda c: c[:3])[3]  # passing the gate first, then the lowest RMS
+        return self._accept(t_us, pyramid, prediction, best, radius, {"align": time.perf_counter() - t0})
 
     def _search_offsets(self) -> list[np.ndarray]:
         """Start offsets (metric DRB metres) of :meth:`relocate`: the prediction first, then a
