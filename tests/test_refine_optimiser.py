@@ -162,6 +162,21 @@ def test_appearance_modes(scene):
         refine_pose(image, scene_camera(), gt_pose(), renderer, at_gt.replace(appearance="index", appearance_index=3))
 
 
+def test_appearance_warm_up_fits_the_vector_before_the_pose_moves(scene):
+    base, _ = scene
+    renderer = SpyRenderer(base)
+    image = observation(base, appearance=1)  # lit like row 1, started from the mean (row 0's lighting)
+    config = FAST.replace(steps=1, appearance_lr=0.05)
+    cold = refine_pose(image, scene_camera(), START, base, config)
+    warm = refine_pose(image, scene_camera(), START, renderer, config.replace(appearance_warmup_steps=20))
+    warm_up = renderer.step_calls()[:20]
+    assert len(renderer.step_calls()) == 21 and all(np.allclose(c["c2w"].numpy(), START) for c in warm_up)
+    assert warm.initial_residual < 0.7 * cold.initial_residual, (warm.initial_residual, cold.initial_residual)
+    assert np.allclose(warm.history.poses[0], START) and warm.steps == 1
+    with pytest.raises(ValueError, match="refine.appearance_warmup_steps: expected an integer >= 0"):
+        FAST.replace(appearance_warmup_steps=-1)
+
+
 def test_only_cells_near_the_estimate_are_rendered():
     renderer = build_renderer(cells=2, coarse=8, fine=8)  # centroids at back = -50 m and +50 m
     image = observation(renderer)

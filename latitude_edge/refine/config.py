@@ -7,11 +7,17 @@ Lengths are metres; ``None`` for a map-dependent length means "derived from the 
 ``pose_scale_factor``" as each field says.
 
 Presets (:data:`PRESETS`): ``paper`` (LATITUDE as published: 500 steps x 2048 rays x 256+512
-samples, TDLF alpha0 = 40 % of L updated every 50 steps) and ``edge`` (200 steps x 256 rays x
-32+32 samples, TDLF updated every 20 steps, lr decayed 0.8x per 60 steps, early stop on). On the
-shared two-core development machine under load, one edge step through a 4x128 cell took about
-0.34 s with one torch thread (two threads were 5-13x slower under load), so about a minute
-per 200-step refinement; expect several times less on an idle core.
+samples, TDLF alpha0 = 40 % of L updated every 50 steps, translation in normalised units as
+upstream) and ``edge`` (300 steps x 256 rays x 32+32 samples, TDLF updated every 20 steps, lr
+decayed 0.8x per 60 steps, early stop on after 200 steps). The edge preset's translation unit is
+30 m, about half the survey altitude, so that one Adam step (lr 0.01: 0.3 m) shifts the image
+about as much as a rotation step (0.01 rad) does; in the normalised units of the demo map
+(pose_scale_factor 169 m: 1.7 m per step) the first steps overshot and 4 m starts ended 25-36 m
+away. It also fits the query's appearance vector alone for 30 steps first
+(``appearance_warmup_steps``): test-flight lighting is outside the survey's, and without the
+warm-up the pose absorbed the colour error. On the shared two-core development machine one
+edge step through a 4x128 cell took 0.12-0.35 s with one torch thread (load-dependent), so
+about 40-100 s per refinement.
 """
 
 from __future__ import annotations
@@ -57,7 +63,11 @@ class RefineConfig:
     ``appearance``: ``"optimise"`` (a free vector initialised at the mean of the selected cells'
     embeddings, optimised jointly), ``"mean"`` (that mean, frozen), ``"best"`` (the training
     embedding, among ``appearance_candidates`` evenly spaced ones, with the lowest residual at
-    the initial pose) or ``"index"`` (``appearance_index``).
+    the initial pose) or ``"index"`` (``appearance_index``). In ``optimise`` mode,
+    ``appearance_warmup_steps`` Adam steps (``appearance_lr``, same pixel budget, bands of step
+    0) first fit the vector alone at the initial pose: a query under other lighting (exposure,
+    white balance) otherwise starts with a colour error that the pose absorbs by moving to a
+    wrongly lit but better-matching place before the appearance catches up.
 
     Cells: those whose centroid lies within ``cell_radius_m`` (horizontally) of the current
     estimate, always including the nearest (``None``: half the map's ``pose_scale_factor``),
@@ -94,6 +104,7 @@ class RefineConfig:
     appearance: str = "optimise"
     appearance_index: int | None = None
     appearance_lr: float = 0.02
+    appearance_warmup_steps: int = 0
     appearance_candidates: int = 16
     cell_radius_m: float | None = None
     convergence: bool = False
@@ -110,7 +121,7 @@ class RefineConfig:
         for name in ("steps", "rays_per_step", "band_update_every", "max_keypoints", "dilation_kernel",
                      "appearance_candidates", "converge_window", "pose_every"):
             _check_int(name, getattr(self, name), 1)
-        for name in ("dilation_iterations", "min_steps", "seed"):
+        for name in ("dilation_iterations", "min_steps", "seed", "appearance_warmup_steps"):
             _check_int(name, getattr(self, name), 0)
         for name in ("coarse_samples", "fine_samples", "eval_rays", "appearance_index"):
             if getattr(self, name) is not None:
@@ -173,8 +184,9 @@ def _check_positive(name: str, v: Any) -> None:
 #: Named budgets. ``edge`` is sized for two CPU cores and the edge field profile (4x128).
 PRESETS: dict[str, RefineConfig] = {
     "paper": RefineConfig(steps=500, rays_per_step=2048, coarse_samples=256, fine_samples=512),
-    "edge": RefineConfig(steps=200, rays_per_step=256, coarse_samples=32, fine_samples=32, band_update_every=20,
-                         lr_decay_steps=60.0, convergence=True, converge_window=20),
+    "edge": RefineConfig(steps=300, rays_per_step=256, coarse_samples=32, fine_samples=32, band_update_every=20,
+                         lr_decay_steps=60.0, translation_unit_m=30.0, appearance_warmup_steps=30,
+                         appearance_lr=0.05, convergence=True, converge_window=20, min_steps=200),
 }
 
 

@@ -54,16 +54,15 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
                            iterations=config.dilation_iterations)
     notes = [sampler.note] if sampler.note else []
     eval_uv, eval_rgb = sampler.uniform(config.eval_rays or config.rays_per_step)
-    pose = make_parametrisation(config.parametrisation, np.asarray(c2w_init, np.float64),
-                                config.translation_unit_m or scale)
+    c2w0 = np.asarray(c2w_init, np.float64)
     schedule = config.band_schedule()
     model = renderer.model
-    history = RefineHistory(pose_steps=[-1], poses=[pose.c2w_final()])
+    history = RefineHistory(pose_steps=[-1], poses=[c2w0])
     monitor = ConvergenceMonitor(config.converge_window, config.converge_translation_m, config.converge_rotation_deg,
                                  config.converge_loss_rel)
 
     with _frozen(model):
-        cells = renderer.cells_near(pose.c2w_final()[:, 3], radius)
+        cells = renderer.cells_near(c2w0[:, 3], radius)
 
         def residual(c2w: np.ndarray, appearance: Appearance) -> float:
             with torch.no_grad():
@@ -71,13 +70,17 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
                                                 appearance.tensor(), cells=cells)
             return float(torch.mean((rgb - eval_rgb) ** 2))
 
-        c2w0 = pose.c2w_final()
         appearance = choose_appearance([model.cells[c] for c in cells], config.appearance,
                                        lambda a: residual(c2w0, a), index=config.appearance_index,
                                        candidates=config.appearance_candidates)
         if appearance.note:
             notes.append(appearance.note)
+        if appearance.trainable() and config.appearance_warmup_steps:
+            xyz_bands, dir_bands = _band_counts(model, cells)
+            _warm_up_appearance(renderer, camera, torch.as_tensor(c2w0), appearance, sampler, cells, config,
+                                schedule.weights(xyz_bands, 0), schedule.weights(dir_bands, 0))
         initial_residual = residual(c2w0, appearance)
+        pose = make_parametrisation(config.parametrisation, c2w0, config.translation_unit_m or scale)
         groups = [{"params": pose.parameters(), "lr": config.lr}]
         if appearance.trainable():
             groups.append({"params": appearance.trainable(), "lr": config.appearance_lr})
@@ -130,6 +133,22 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
                         final_residual=final_residual, wall_time_s=time.perf_counter() - t_start,
                         method=f"{config.parametrisation}+{config.schedule}", appearance=appearance.to_dict(),
                         notes=notes, history=history)
+
+
+def _warm_up_appearance(renderer: MapRenderer, camera: PinholeCamera, c2w: torch.Tensor, appearance: Appearance,
+                        sampler: PixelSampler, cells: list[int], config: RefineConfig, xyz_w: torch.Tensor,
+                        dir_w: torch.Tensor) -> None:
+    """Fit the trainable appearance vector alone at the fixed pose ``c2w`` (metric (3, 4)) for
+    ``config.appearance_warmup_steps`` Adam steps of ``config.rays_per_step`` pixels."""
+    optimiser = torch.optim.Adam(appearance.trainable(), lr=config.appearance_lr)
+    for _ in range(config.appearance_warmup_steps):
+        uv, observed = sampler.sample(config.rays_per_step)
+        rgb, _ = renderer.render_pixels(camera, c2w, uv, appearance.tensor(), xyz_band_weights=xyz_w,
+                                        dir_band_weights=dir_w, cells=cells)
+        loss = torch.mean((rgb - observed) ** 2)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
 
 
 def _check_inputs(image: np.ndarray, camera: PinholeCamera, c2w: np.ndarray) -> None:
