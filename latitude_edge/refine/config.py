@@ -9,7 +9,7 @@ Lengths are metres; ``None`` for a map-dependent length means "derived from the 
 Presets (:data:`PRESETS`): ``paper`` (LATITUDE as published: 500 steps x 2048 rays x 256+512
 samples, TDLF alpha0 = 40 % of L updated every 50 steps, translation in normalised units as
 upstream) and ``edge`` (300 steps x 256 rays x 32+32 samples, TDLF updated every 20 steps, lr
-decayed 0.8x per 40 steps, early stop on the pose alone after 200 steps: with 256 rays the loss
+decayed 0.8x per 60 steps, early stop on the pose alone after 200 steps: with 256 rays the loss
 is too noisy for the plateau rule, which stopped 4 m starts at ~1 m). The edge preset's translation unit is
 30 m, about half the survey altitude, so that one Adam step (lr 0.01: 0.3 m) shifts the image
 about as much as a rotation step (0.01 rad) does; in the normalised units of the demo map
@@ -186,7 +186,7 @@ def _check_positive(name: str, v: Any) -> None:
 PRESETS: dict[str, RefineConfig] = {
     "paper": RefineConfig(steps=500, rays_per_step=2048, coarse_samples=256, fine_samples=512),
     "edge": RefineConfig(steps=300, rays_per_step=256, coarse_samples=32, fine_samples=32, band_update_every=20,
-                         lr_decay_steps=40.0, translation_unit_m=30.0, appearance_warmup_steps=30,
+                         lr_decay_steps=60.0, translation_unit_m=30.0, appearance_warmup_steps=30,
                          appearance_lr=0.05, convergence=True, converge_window=20, converge_loss_rel=None,
                          min_steps=200),
 }
