@@ -242,3 +242,34 @@ def test_keyframe_render_errors_keep_or_drop_the_track(scene, monkeypatch):
         assert "keyframes_renewed" not in counters and not localiser.tracking
     finally:
         localiser.close()
+
+
+def test_a_slow_fix_is_caught_up_with_delta_odometry(scene):
+    """The fix is made on frame 0 while the vehicle flies on; the next frame processed is frame
+    6 (9.6 m further, beyond the keyframe renewal distance). The autopilot's LOCAL_POSITION_NED
+    (in its own, shifted origin) carries the fix there, a keyframe is rendered at the carried
+    pose and the frame is aligned to it: a TRACK pose verified on frame 6, never the carried
+    one itself; tracking goes on from there."""
+    from types import SimpleNamespace
+
+    from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
+    from test_pipeline_scene import FRAME_US
+
+    localiser = build_localiser(scene.config())
+    try:
+        ctl = control()
+        fix = localiser.process(frame(image_at(PATH[0]), 0), ctl)
+        assert fix is not None and fix.kind is FixKind.GLOBAL
+        velocity = R_NED_DRB_SOUTH_BACK @ ((PATH[1][:, 3] - PATH[0][:, 3]) / (FRAME_US * 1e-6))
+        for k in range(8):
+            ned = R_NED_DRB_SOUTH_BACK @ PATH[k][:, 3] + np.array([20.0, -5.0, 3.0])
+            msg = SimpleNamespace(x=ned[0], y=ned[1], z=ned[2], vx=velocity[0], vy=velocity[1], vz=velocity[2])
+            localiser.on_mavlink_message("LOCAL_POSITION_NED", msg, frame(image_at(PATH[k]), k).capture_usec)
+        caught = localiser.process(frame(image_at(PATH[6]), 6), ctl)
+        assert caught is not None and caught.kind is FixKind.TRACK, localiser.status()["last_failure"]
+        assert pose_error(caught.c2w, PATH[6])[0] < 0.5
+        assert localiser.status()["counters"]["caught_up"] == 1
+        nxt = localiser.process(frame(image_at(PATH[7]), 7), ctl)
+        assert nxt is not None and nxt.kind is FixKind.TRACK and pose_error(nxt.c2w, PATH[7])[0] < 0.5
+    finally:
+        localiser.close()

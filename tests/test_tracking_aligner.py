@@ -6,8 +6,10 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import torch
 
-from latitude_edge.tracking.aligner import AlignConfig, align
+from latitude_edge.geometry import so3_exp
+from latitude_edge.tracking.aligner import AlignConfig, GravityPrior, align
 from latitude_edge.tracking.covariance import pose_covariance
 from latitude_edge.tracking.flops import POINT_FLOPS, flops_per_frame, normal_equation_flops
 from latitude_edge.tracking.keyframe import keyframe_from_rgbd
@@ -128,3 +130,44 @@ def test_flops_per_frame_counts_points_iterations_and_pixels():
     assert 1e6 < base < 1e8
     with pytest.raises(ValueError, match="flops_per_frame"):
         flops_per_frame((100, 10), (3,))
+
+
+DOWN_MAP = np.array([1.0, 0.0, 0.0])  # metric DRB: x down
+
+
+def _tilted(down_camera: np.ndarray, degrees: float) -> np.ndarray:
+    """``down_camera`` turned by ``degrees`` about the camera x axis (a pitch error)."""
+    return so3_exp(torch.tensor([np.radians(degrees), 0.0, 0.0], dtype=torch.float64)).numpy() @ down_camera
+
+
+def _down_in_camera(c2w: np.ndarray) -> np.ndarray:
+    return c2w[:, :3].T @ DOWN_MAP
+
+
+def test_gravity_prior_sets_the_tilt_and_leaves_a_consistent_fit_alone(keyframe):
+    truth = pose(1)
+    down = _down_in_camera(truth)
+    exact = _align(keyframe, frame(1)[0])
+    with_prior = align(keyframe, Pyramid.build(frame(1)[0], LEVELS), CAMERA, pose(0), config=ALIGN,
+                       gravity=GravityPrior(down, DOWN_MAP, np.radians(0.1), 9.0))
+    assert pose_difference(with_prior.c2w, truth)[0] < 0.25  # agrees with the image: no harm
+    # A prior 0.5 degrees off with a tight sigma wins over the image along the tilt...
+    off = _tilted(down, 0.5)
+    pulled = align(keyframe, Pyramid.build(frame(1)[0], LEVELS), CAMERA, pose(0), config=ALIGN,
+                   gravity=GravityPrior(off, DOWN_MAP, np.radians(0.005), 9.0))
+    angle = lambda a, b: np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0)))  # noqa: E731
+    assert angle(_down_in_camera(pulled.c2w), off) < 0.1
+    assert angle(_down_in_camera(exact.c2w), down) < 0.1 and angle(_down_in_camera(exact.c2w), off) > 0.4
+    # ... and the information it adds shows in the covariance of the rotation (about the tilt axes).
+    loose = pose_covariance(exact.hessian, exact.residual_variance)[3:5, 3:5]
+    tight = pose_covariance(pulled.hessian, pulled.residual_variance)[3:5, 3:5]
+    assert np.trace(tight) < 0.5 * np.trace(loose)
+
+
+def test_gravity_prior_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="down_camera"):
+        GravityPrior(np.array([1.0, 1.0, 0.0]), DOWN_MAP, 0.01)
+    with pytest.raises(ValueError, match="sigma_rad"):
+        GravityPrior(DOWN_MAP, DOWN_MAP, 0.0)
+    with pytest.raises(ValueError, match="residual_inflation"):
+        GravityPrior(DOWN_MAP, DOWN_MAP, 0.01, float("nan"))

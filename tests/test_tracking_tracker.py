@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from latitude_edge.tracking.keyframe import KeyframeConfig
-from latitude_edge.tracking.motion_model import SOURCE_HOLD, SOURCE_VELOCITY
+from latitude_edge.tracking.motion_model import SOURCE_HOLD, SOURCE_POSITION, SOURCE_VELOCITY, Prediction
 from latitude_edge.tracking.tracker import Tracker, TrackerConfig, pose_difference
 from tracking_fixtures import CAMERA, FRAME_US, TRACKER, frame, pose, ray_source
 
@@ -105,3 +105,23 @@ def test_tracker_usage_errors():
     tracker.start(FRAME_US, frame(0)[0], pose(0))
     with pytest.raises(ValueError, match="frame t_us"):
         tracker.track(FRAME_US, frame(1)[0])
+
+
+@pytest.mark.parametrize("offset_m, ok", [((1.2, -0.9, 0.5), True), ((0.0, 14.0, 0.0), False)])
+def test_relocate_catches_up_from_a_predicted_pose(offset_m, ok):
+    """A frame six frames (5 m) on from the fix: a keyframe rendered at the prediction (1.6 m
+    off, as delta odometry over a long fix may be) is aligned from a grid of starts; a
+    prediction 14 m off is rejected rather than followed."""
+    tracker = _tracker(replace(CONFIG, relocate_radius_m=2.0, relocate_spacing_m=1.0))
+    predicted = pose(6).copy()
+    predicted[:, 3] += offset_m
+    prediction = Prediction(6 * FRAME_US, predicted, SOURCE_HOLD, SOURCE_POSITION)
+    pyramid = tracker.pyramid(frame(6)[0])
+    out = tracker.relocate(6 * FRAME_US, pyramid, tracker.source(CAMERA, predicted, pyramid), prediction)
+    assert out.ok is ok, out.failures
+    if ok:
+        err_m, err_deg = pose_difference(out.c2w, pose(6))
+        assert err_m < 0.25 and err_deg < 0.25
+        assert tracker.motion.last[0] == 6 * FRAME_US and tracker.track(7 * FRAME_US, frame(7)[0]).ok
+    else:
+        assert out.failures and tracker.motion.last[0] == 0  # no pose, no estimate

@@ -9,9 +9,17 @@ error; at the end a table is printed and ``report.json``, ``report.md``, ``path.
 ``daemon.log`` are written to ``--report``.
 
 Demo assets (``--assets``, default ``latitude_edge/assets/demo/``): ``manifest`` (marks a
-complete set), ``latitude-edge.toml`` (the daemon config; relative paths in it resolve from
-the assets directory, the daemon's working directory) and whatever that config names (map
-pack, ``regressor.onnx``). The config's ``[camera]`` is the simulated camera.
+complete set and lists every file with its SHA-256, :mod:`latitude_edge.sim.demo_assets`;
+``--write-manifest`` writes it), ``latitude-edge.toml`` (the daemon config; relative paths in
+it resolve from the assets directory, the daemon's working directory) and whatever that config
+names (map pack, ``regressor.onnx``). The config's ``[camera]`` is the simulated camera.
+
+The emulated copter has an optical-flow velocity sensor and a compass
+(:class:`~latitude_edge.sim.autopilot_emulator.OdometryParams`), so it streams a relative
+LOCAL_POSITION_NED before the first vision pose: the daemon carries its slow first global fix
+(tens of seconds on two cores) to the newest frame with that delta odometry and verifies it
+there before anything is sent. The camera runs at 15 Hz by default: at 10 Hz a single frame
+the daemon cannot use leaves a 200 ms hole, the longest gap an autopilot accepts (rule 9).
 
 The world process uses one torch thread (rendering), leaving the other core to the daemon.
 """
@@ -27,12 +35,13 @@ from pathlib import Path
 from typing import TextIO
 
 from ..cli_common import UserError
+from ..sim.demo_assets import CONFIG as ASSETS_CONFIG
+from ..sim.demo_assets import MARKER as ASSETS_MARKER
+from ..sim.demo_assets import AssetsError, asset_files, check_manifest, write_manifest
 
 HELP = "Fly the simulated city: camera publisher + autopilot emulator + `latitude-edge serve`; report and plot."
 
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets" / "demo"
-ASSETS_MARKER = "manifest"
-ASSETS_CONFIG = "latitude-edge.toml"
 #: The emulated autopilot's VISO_DELAY_MS, and the latency spread the checker allows above it (ms).
 VISO_DELAY_MS = 10.0
 JITTER_BUDGET_MS = 190.0
@@ -52,24 +61,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mavlink", metavar="URL", help="with --autopilot external: the daemon's MAVLink connection, e.g. udpout:127.0.0.1:14550")
     parser.add_argument("--report", type=Path, default=Path("out/demo"), metavar="DIR", help="where report.json/.md, path.png and daemon.log go")
     parser.add_argument("--assets", type=Path, default=ASSETS_DIR, metavar="DIR", help=f"demo assets (default {ASSETS_DIR})")
-    parser.add_argument("--camera-rate", type=float, default=10.0, metavar="HZ", help="simulated camera rate (default 10)")
+    parser.add_argument("--camera-rate", type=float, default=15.0, metavar="HZ", help="simulated camera rate (default 15)")
     parser.add_argument("--render-scale", type=float, metavar="S",
                         help="render at S x the camera resolution and resize (default: the largest of 1, 0.75, 0.5, 0.35, 0.25 "
                              "that renders within 60%% of a frame period here)")
     parser.add_argument("--startup-timeout", type=float, default=300.0, metavar="S", help="how long the daemon may take to come up")
+    parser.add_argument("--write-manifest", action="store_true",
+                        help="hash the assets (the config, its map pack and regressor) into --assets/manifest and exit")
+
+
+def _config(assets: Path):
+    from ..config import ConfigError, load_config
+
+    try:
+        return load_config(assets / ASSETS_CONFIG)
+    except ConfigError as e:
+        raise UserError(str(e)) from None
 
 
 def load_assets(assets: Path):
-    """The daemon config of the demo assets; :class:`UserError` naming what is missing."""
-    from ..config import ConfigError, load_config
-
+    """The daemon config of the demo assets; :class:`UserError` naming what is missing or wrong."""
     if not (assets / ASSETS_MARKER).exists():
         raise UserError(f"demo assets: {assets / ASSETS_MARKER} is missing; the demo needs the map pack, regressor and daemon "
                         f"config built for the seed-0 city (see `make demo-assets`), or pass --assets DIR")
     try:
-        cfg = load_config(assets / ASSETS_CONFIG)
-    except ConfigError as e:
-        raise UserError(str(e)) from None
+        check_manifest(assets)
+    except AssetsError as e:
+        raise UserError(f"demo assets: {e}") from None
+    cfg = _config(assets)
     if cfg.zenoh.multicast_scouting:
         raise UserError(f"{cfg.source}: [zenoh] multicast_scouting: the demo runs on loopback only; set it to false")
     if not cfg.camera.configured:
@@ -140,11 +159,18 @@ def run(args: argparse.Namespace) -> int:
     if not 0 < args.camera_rate <= 60:
         raise UserError(f"--camera-rate: expected 0 < HZ <= 60, got {args.camera_rate}")
     assets = args.assets.resolve()
+    if args.write_manifest:
+        try:
+            files = asset_files(assets, _config(assets).localiser.options)
+        except AssetsError as e:
+            raise UserError(f"demo assets: {e}") from None
+        print(f"demo: {write_manifest(assets, files)}: {len(files)} files", file=sys.stderr)
+        return 0
     cfg = load_assets(assets)
 
     import torch
 
-    from ..sim.autopilot_emulator import EmulatorParams
+    from ..sim.autopilot_emulator import EmulatorParams, OdometryParams
     from ..sim.flight_report import table, write_report
     from ..sim.mission import mission
     from ..sim.vehicle import fly
@@ -156,7 +182,8 @@ def run(args: argparse.Namespace) -> int:
     emulator = None
     if args.autopilot == "internal":
         emulator = EmulatorParams(rules=rule_params(cfg, VISO_DELAY_MS, JITTER_BUDGET_MS, TRUTH_TOLERANCE_M, TRUTH_TOLERANCE_DEG),
-                                  viso_pos_body_m=cfg.mount.t_body_camera_m if cfg.mount.report_point == "camera" else (0.0, 0.0, 0.0))
+                                  viso_pos_body_m=cfg.mount.t_body_camera_m if cfg.mount.report_point == "camera" else (0.0, 0.0, 0.0),
+                                  odometry=OdometryParams())
     report_dir = args.report.resolve()
     report_dir.mkdir(parents=True, exist_ok=True)
     log_path = report_dir / "daemon.log"

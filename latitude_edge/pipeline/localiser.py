@@ -11,7 +11,7 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   takes seconds to tens of seconds, so its pose is for an old frame (the daemon refuses to
   send it as too old).
 - *Catching up* (the first frame after a fix, when the motion model's prediction for it lies
-  beyond the tracker's keyframe-renewal distance from the fix's keyframe): the fix's pose is
+  beyond the tracker's keyframe-renewal distance from the fix's pose): the fix's pose is
   carried to the new frame by the autopilot's delta odometry (:meth:`Tracker.predict`), a
   keyframe is rendered there on the daemon thread (the frame as guide, polled) and the frame is
   aligned to it from a grid of starts (:meth:`Tracker.relocate`). A pose that passes the
@@ -126,7 +126,7 @@ class PipelineLocaliser:
             self._install_keyframe()
         if self._tracker is not None and self._tracker.camera != frame.camera:
             self._drop("the camera intrinsics changed")
-        if self._tracker is not None and self._fresh_fix and self._far_from_keyframe(frame.capture_usec):
+        if self._tracker is not None and self._fresh_fix and self._moved_since_fix(frame.capture_usec):
             return self._catch_up(frame, control, t0)
         self._fresh_fix = False
         if self._tracker is not None:
@@ -245,10 +245,10 @@ class PipelineLocaliser:
         self._feed.drain(self.motion)
         return gravity_prior(self.motion, self.options.tracker, t_us)
 
-    def _far_from_keyframe(self, t_us: int) -> bool:
-        """Whether the prediction at ``t_us`` left the keyframe by the renewal distance."""
+    def _moved_since_fix(self, t_us: int) -> bool:
+        """Whether the prediction at ``t_us`` left the fix's pose by the keyframe-renewal distance."""
         tracker, cfg = self._tracker, self.options.tracker
-        moved_m, turned_deg = pose_difference(tracker.predict(t_us).c2w, tracker.keyframe.c2w)
+        moved_m, turned_deg = pose_difference(tracker.predict(t_us).c2w, tracker.motion.last[1])
         return moved_m > cfg.renew_translation_m or turned_deg > cfg.renew_rotation_deg
 
     def _catch_up(self, frame: Frame, control: ProcessControl, t0: float) -> LocalisationResult | None:

@@ -4,8 +4,9 @@ It binds ``127.0.0.1:<port>`` (the daemon's ``[mavlink] connection = "udpout:127
 learns the sender's address from its datagrams and plays a copter's flight controller:
 
 - sends HEARTBEAT (1 Hz, ``MAV_TYPE_QUADROTOR`` / ``MAV_AUTOPILOT_ARDUPILOTMEGA``, sysid 1,
-  compid 1), ATTITUDE (10 Hz: roll/pitch of the simulated vehicle, heading from its own
-  filter once aligned), LOCAL_POSITION_NED (5 Hz, from its own filter once it has a position)
+  compid 1), ATTITUDE (50 Hz, ``SRn_EXTRA1 = 50`` as a companion doing vision asks for: roll/pitch
+  of the simulated vehicle, heading from its own filter once aligned), LOCAL_POSITION_NED
+  (10 Hz, ``SRn_POSITION = 10``, from its own filter once it has a position)
   and a TIMESYNC request every 5 s;
 - answers SET_GPS_GLOBAL_ORIGIN with GPS_GLOBAL_ORIGIN once (the altitude kept in cm, as
   ArduPilot does); a later, different origin is ignored ("once set the EKF origin cannot be
@@ -99,8 +100,8 @@ class EmulatorParams:
     ext_nav_interval_min_ms: float = 20.0
     imu_hz: float = 50.0
     heartbeat_hz: float = 1.0
-    attitude_hz: float = 10.0
-    local_position_hz: float = 5.0
+    attitude_hz: float = 50.0
+    local_position_hz: float = 10.0
     timesync_period_s: float = 5.0
     estimate_log_hz: float = 10.0
     accel_bias_m_s2: tuple[float, float, float] = (0.04, -0.03, 0.02)

@@ -145,9 +145,11 @@ class NavFilter:
         for i in range(idx + 1, len(self._history)):
             s = self._history[i]
             x, p = self._propagate(x, p, s.accel, s.yaw_rate, s.dt_s)
-            for kind, value, sigma in s.aiding:
+            # After a snap the pose source owns the heading: compass readings since are dropped.
+            aiding = tuple(a for a in s.aiding if not (reset and yaw_rad is not None and a[0] == "heading"))
+            for kind, value, sigma in aiding:
                 x, p = self._aid(x, p, kind, value, sigma)
-            self._history[i] = _Step(s.t_us, x, p, s.accel, s.yaw_rate, s.dt_s, s.aiding)
+            self._history[i] = _Step(s.t_us, x, p, s.accel, s.yaw_rate, s.dt_s, aiding)
         return outcome
 
     def fuse_velocity(self, velocity_ned_m_s: np.ndarray, sigma_m_s: float) -> None:

@@ -19,10 +19,10 @@ microseconds in the clock the frames are stamped in (the caller converts the aut
   position increment is turned by the heading difference between ``T2`` (through the mount)
   and the autopilot's attitude at ``t2``, which puts it into the map's north. The lever arm
   between body and camera is ignored (a few centimetres of rotation-induced motion).
-- *Coverage*: attitude samples are interpolated (geodesically), and outside their span the
-  nearest end counts within ``tolerance_us``. Position samples with velocities (LOCAL_POSITION_NED
-  carries ``vx, vy, vz``) are interpolated and extrapolated along the end's velocity up to
-  ``extrapolate_us`` outside their span; without velocities, as attitude. A position sample
+- *Coverage*: samples are interpolated (attitudes geodesically). Outside their span, samples
+  with rates (LOCAL_POSITION_NED's ``vx, vy, vz``; ATTITUDE's ``yawspeed``, roll and pitch
+  held) are extrapolated along the end's rate up to ``extrapolate_us``; without rates the
+  nearest end counts within ``tolerance_us``. A position sample
   that disagrees with the one before it by more than ``jump_tolerance_m`` beyond what their
   velocities explain is a *reset* of the autopilot's estimate (e.g. snapped to our first pose):
   the samples before it are forgotten, so no increment ever spans a reset.
@@ -64,6 +64,12 @@ def _exp(w: np.ndarray) -> np.ndarray:
 
 def _log(r: np.ndarray) -> np.ndarray:
     return so3_log(torch.from_numpy(np.asarray(r, dtype=np.float64))).numpy()
+
+
+def _rz(angle: float) -> np.ndarray:
+    """Rotation (3, 3) by ``angle`` radians about the NED down axis."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _rotation(r: np.ndarray, where: str) -> np.ndarray:
@@ -119,6 +125,8 @@ class _Samples:
             dt_us = t_us - int(ts[end])
             rate = self.rate[end]
             if rate is not None and abs(dt_us) <= extrapolate_us:
+                if self.rotation:  # turned about NED down at the yaw rate; roll and pitch held
+                    return _rz(float(rate[0]) * dt_us * 1e-6) @ self.v[end]
                 return self.v[end] + rate * (dt_us * 1e-6)
             return self.v[end] if abs(dt_us) <= tolerance_us else None
         i = int(np.searchsorted(ts, t_us, side="right"))
@@ -240,13 +248,11 @@ class MotionModel:
         """Rotation (3, 3, NED) from the autopilot's heading frame to the map's at ``t2``: about
         down by (heading of ``r2`` through the mount) - (the autopilot's heading); identity
         without attitude at ``t2``."""
-        att = self._attitude.at(t2, self.tolerance_us) if self.r_body_camera is not None else None
+        att = self._attitude.at(t2, self.tolerance_us, self.extrapolate_us) if self.r_body_camera is not None else None
         if att is None:
             return np.eye(3)
         ours = self.r_ned_drb @ r2 @ self.r_body_camera.T
-        d = np.arctan2(ours[1, 0], ours[0, 0]) - np.arctan2(att[1, 0], att[0, 0])
-        c, s = np.cos(d), np.sin(d)
-        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return _rz(np.arctan2(ours[1, 0], ours[0, 0]) - np.arctan2(att[1, 0], att[0, 0]))
 
     def predict(self, t_us: int) -> Prediction:
         """The pose at ``t_us``; raises ``ValueError`` before the first estimate."""
@@ -263,7 +269,8 @@ class MotionModel:
             rot = _exp(s * _log(r2 @ pose1[:, :3].T)) @ r2
             trans = p2 + s * (p2 - pose1[:, 3])
             rot_src = trans_src = SOURCE_VELOCITY
-        att_then, att_now = self._attitude.at(t2, self.tolerance_us), self._attitude.at(t, self.tolerance_us)
+        att_then = self._attitude.at(t2, self.tolerance_us, self.extrapolate_us)
+        att_now = self._attitude.at(t, self.tolerance_us, self.extrapolate_us)
         if att_then is not None and att_now is not None:
             c = self.r_body_camera
             rot = r2 @ c.T @ att_then.T @ att_now @ c

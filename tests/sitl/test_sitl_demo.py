@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from latitude_edge.commands.demo import ASSETS_CONFIG, ASSETS_MARKER, TRUTH_TOLERANCE_M
+from latitude_edge.sim.demo_assets import write_manifest
 from sitl_flights import GEO, small_camera
 
 NULL_LOCALISER = '''"""A localiser that never localises (the demo plumbing test)."""
@@ -51,20 +53,43 @@ def test_demo_option_and_asset_errors(tmp_path: Path) -> None:
     assert missing.returncode == 2 and f"{tmp_path / ASSETS_MARKER} is missing" in missing.stderr
     assert "external needs --mavlink" in _demo("--autopilot", "external", timeout_s=60).stderr
     (tmp_path / ASSETS_MARKER).write_text("{}")
-    (tmp_path / ASSETS_CONFIG).write_text('[geo_reference]\nlatitude_deg = 47.0\nlongitude_deg = 8.0\n[localiser]\nfactory = "x:y"\n')
+    not_a_manifest = _demo("--assets", str(tmp_path), timeout_s=60)
+    assert not_a_manifest.returncode == 2 and f"{tmp_path / ASSETS_MARKER}: key 'format'" in not_a_manifest.stderr
+    config = '[geo_reference]\nlatitude_deg = 47.0\nlongitude_deg = 8.0\n[localiser]\nfactory = "x:y"\n'
+    (tmp_path / ASSETS_CONFIG).write_text(config)
+    write_manifest(tmp_path, [ASSETS_CONFIG])
     no_camera = _demo("--assets", str(tmp_path), timeout_s=60)
     assert no_camera.returncode == 2 and "[camera]: required by the demo" in no_camera.stderr
+    (tmp_path / ASSETS_CONFIG).write_text(config + "# edited\n")
+    replaced = _demo("--assets", str(tmp_path), timeout_s=60)
+    assert replaced.returncode == 2 and f"{tmp_path / ASSETS_CONFIG}: SHA-256" in replaced.stderr
+    no_pack = _demo("--assets", str(tmp_path), "--write-manifest", timeout_s=60)
+    assert no_pack.returncode == 2 and "[localiser.options] map: expected a path" in no_pack.stderr
+
+
+def test_write_manifest_lists_the_config_the_pack_and_the_regressor(tmp_path: Path) -> None:
+    (tmp_path / "map" / "cells").mkdir(parents=True)
+    (tmp_path / "map" / "manifest.json").write_text("{}")
+    (tmp_path / "map" / "cells" / "cell_0.safetensors").write_bytes(b"cell")
+    (tmp_path / "regressor.onnx").write_bytes(b"onnx")
+    (tmp_path / ASSETS_CONFIG).write_text('[geo_reference]\nlatitude_deg = 47.0\nlongitude_deg = 8.0\n[localiser]\n'
+                                          'factory = "x:y"\n[localiser.options]\nmap = "map"\nregressor = "regressor.onnx"\n')
+    run = _demo("--assets", str(tmp_path), "--write-manifest", timeout_s=60)
+    assert run.returncode == 0, run.stderr
+    files = json.loads((tmp_path / ASSETS_MARKER).read_text())["files"]
+    assert sorted(files) == [ASSETS_CONFIG, "map/cells/cell_0.safetensors", "map/manifest.json", "regressor.onnx"]
+    assert files["regressor.onnx"] == hashlib.sha256(b"onnx").hexdigest()
 
 
 @pytest.mark.slow
 def test_demo_plumbing_with_a_localiser_that_never_fixes(tmp_path: Path) -> None:
     assets = tmp_path / "assets"
     assets.mkdir()
-    (assets / ASSETS_MARKER).write_text("{}")
     (assets / "null_localiser.py").write_text(NULL_LOCALISER)
     (assets / ASSETS_CONFIG).write_text("\n".join([
         "[camera]", _toml(small_camera(64, 32)), "[frames]", _toml({"width": 64, "height": 32}),
         "[geo_reference]", _toml(GEO), "[localiser]", 'factory = "null_localiser:build"']))
+    write_manifest(assets, [ASSETS_CONFIG, "null_localiser.py"])
     out = tmp_path / "report"
     run = _demo("--assets", str(assets), "--mission", "ci", "--duration", "4", "--report", str(out), "--render-scale", "1",
                 timeout_s=150)

@@ -66,3 +66,27 @@ def test_heading_fusion_wraps_and_tracks_the_gyro_bias() -> None:
     truth = (yaw + rate * 1499 * STEP_US * 1e-6 + math.pi) % (2 * math.pi) - math.pi
     err = (f.estimate().yaw_rad - truth + math.pi) % (2 * math.pi) - math.pi
     assert abs(err) < math.radians(1.0)
+
+
+def test_velocity_aiding_dead_reckons_then_the_first_pose_snaps() -> None:
+    """Optical flow + compass before vision: a relative estimate from boot; the first absolute
+    pose (fused 100 ms in the past) snaps position and heading, and the compass readings of
+    the replayed steps do not pull the heading back."""
+    rng = np.random.default_rng(1)
+    f = NavFilter()
+    compass_offset = math.radians(3.0)
+    for k in range(300):  # 6 s north at 5 m/s, heading 0
+        t = k * STEP_US
+        f.predict(t, rng.normal(0.0, 0.05, 3), 0.0)
+        if k % 5 == 0:
+            f.fuse_heading(compass_offset, math.radians(1.0))
+            f.fuse_velocity(SPEED + rng.normal(0.0, 0.1, 3), 0.1)
+    est = f.estimate()
+    assert est is not None and not f.position_initialised and f.velocity_aided
+    np.testing.assert_allclose(est.position_ned_m, SPEED * est.t_us * 1e-6, atol=0.5)  # relative to where it booted
+    assert abs(est.yaw_rad - compass_offset) < math.radians(0.5)
+    assert f.fuse_pose(est.t_us - 100_000, np.array([100.0, 50.0, -70.0]), 0.01, 0.3, math.radians(5), reset=False) == "reset"
+    after = f.estimate()
+    assert f.position_initialised
+    np.testing.assert_allclose(after.position_ned_m, [100.5, 50.0, -70.0], atol=0.1)  # 100 ms on at 5 m/s
+    assert abs(after.yaw_rad - 0.01) < math.radians(0.1)
