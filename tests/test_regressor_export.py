@@ -11,7 +11,7 @@ from latitude_edge.geometry import quat_to_matrix
 from latitude_edge.prior import PosePrior, prepare_image
 from latitude_export.cli import main as export_main
 from latitude_export.regressor.checkpoint import save_checkpoint
-from latitude_export.regressor.onnx_export import ParityError, check_parity
+from latitude_export.regressor.onnx_export import Parity, ParityError, check_parity
 
 from regressor_fixtures import export_tiny, one_torch_thread, tiny_regressor  # noqa: F401 (autouse fixture)
 
@@ -29,6 +29,14 @@ def test_export_writes_contract_metadata_and_matches_torch(exported):
     assert meta["position_frame"] == "map_drb_metric_m" and "normalisation" in meta
     parity = check_parity(model, path, batch=3)
     assert parity.max_abs <= 1e-4
+
+
+def test_parity_bound_scales_with_the_position_magnitude():
+    # fp32 exactness at city scale: 4 ulps at 256 m (1.22e-4 m) pass, the same difference near the origin does not
+    assert Parity(2.0**-13, 1e-7, 256.0).within() and not Parity(2.0**-13, 1e-7, 1.0).within()
+    assert Parity(2.0**-13, 1e-7, 256.0).position_bound_m() == pytest.approx(1e-4 + 256e-6)
+    assert not Parity(1e-5, 2e-4, 256.0).within()  # the quaternion bound stays absolute
+    assert "of 256 m, bound 0.000356 m" in Parity(2.0**-13, 1e-7, 256.0).describe()
 
 
 def test_parity_check_fails_loudly_for_a_different_model(exported):

@@ -20,6 +20,10 @@ from torch import nn
 from latitude_edge.prior import INPUT_NAME, POSITION_OUTPUT, QUATERNION_OUTPUT, PosePrior, PriorContract
 
 PARITY_TOLERANCE = 1e-4
+#: Relative part of the position bound (about 8 float32 ulps): positions are metres of a city map
+#: (hundreds of metres), where float32 itself resolves ~3e-5 m at 256 m and torch's own fp32
+#: result differs from its fp64 one by ~1e-4 m, so an absolute 1e-4 m alone rejects exact exports.
+POSITION_RTOL = 1e-6
 
 
 class ParityError(RuntimeError):
@@ -51,27 +55,39 @@ def export_prior(model: nn.Module, out_path: str | Path, contract: PriorContract
 
 @dataclass(frozen=True)
 class Parity:
-    """Largest |onnx - torch| over a random batch: position (metres) and quaternion (sign-free)."""
+    """Largest |onnx - torch| over a random batch: position (metres) and quaternion (sign-free),
+    and the largest |position| coordinate of the torch output (metres), which scales the bound."""
 
     position_max_abs_m: float
     quaternion_max_abs: float
+    position_magnitude_m: float = 0.0
 
     @property
     def max_abs(self) -> float:
-        """The larger of the two."""
+        """The larger of the two differences."""
         return max(self.position_max_abs_m, self.quaternion_max_abs)
+
+    def position_bound_m(self, tolerance: float = PARITY_TOLERANCE, rtol: float = POSITION_RTOL) -> float:
+        """Allowed position difference (metres): ``tolerance + rtol * position_magnitude_m``."""
+        return tolerance + rtol * self.position_magnitude_m
+
+    def within(self, tolerance: float = PARITY_TOLERANCE, rtol: float = POSITION_RTOL) -> bool:
+        """Quaternion difference <= ``tolerance`` and position difference <= :meth:`position_bound_m`."""
+        return self.quaternion_max_abs <= tolerance and self.position_max_abs_m <= self.position_bound_m(tolerance, rtol)
 
     def describe(self) -> str:
         """One line for the console."""
-        return (f"parity: max |onnx - torch| = {self.max_abs:.3g} (position {self.position_max_abs_m:.3g} m, "
-                f"quaternion {self.quaternion_max_abs:.3g})")
+        return (f"parity: max |onnx - torch| = {self.max_abs:.3g} (position {self.position_max_abs_m:.3g} m of "
+                f"{self.position_magnitude_m:.3g} m, bound {self.position_bound_m():.3g} m; quaternion {self.quaternion_max_abs:.3g}, "
+                f"bound {PARITY_TOLERANCE:g})")
 
 
 def check_parity(model: nn.Module, onnx_path: str | Path, batch: int = 2, seed: int = 0,
-                 tolerance: float = PARITY_TOLERANCE) -> Parity:
+                 tolerance: float = PARITY_TOLERANCE, rtol: float = POSITION_RTOL) -> Parity:
     """Run torch and onnxruntime (through :class:`~latitude_edge.prior.PosePrior`, which also
-    validates the contract) on ``batch`` seeded random images; raise :class:`ParityError` above
-    ``tolerance``. Quaternions are compared up to sign (``q`` and ``-q`` are one rotation)."""
+    validates the contract) on ``batch`` seeded random images; raise :class:`ParityError` when
+    not :meth:`Parity.within` ``tolerance`` / ``rtol``. Quaternions are compared up to sign
+    (``q`` and ``-q`` are one rotation)."""
     prior = PosePrior(onnx_path)
     c = prior.contract
     x = torch.rand(batch, 3, c.input_height, c.input_width, generator=torch.Generator().manual_seed(seed))
@@ -81,7 +97,7 @@ def check_parity(model: nn.Module, onnx_path: str | Path, batch: int = 2, seed: 
     p_diff = float((torch.from_numpy(p_onnx) - p_torch).abs().max())
     q_a, q_b = torch.from_numpy(q_onnx), q_torch
     q_diff = float(torch.minimum((q_a - q_b).abs().amax(-1), (q_a + q_b).abs().amax(-1)).max())
-    parity = Parity(p_diff, q_diff)
-    if not parity.max_abs <= tolerance:
-        raise ParityError(f"{onnx_path}: ONNX output differs from torch by {parity.max_abs:.3g} > {tolerance:g} ({parity.describe()})")
+    parity = Parity(p_diff, q_diff, float(p_torch.abs().max()))
+    if not parity.within(tolerance, rtol):
+        raise ParityError(f"{onnx_path}: ONNX output differs from torch beyond the bound ({parity.describe()})")
     return parity
