@@ -18,8 +18,10 @@ from typing import Any
 
 from ..tracking import MotionModel
 
-#: At most this many samples wait between two frames (older ones are dropped first).
-_CAPACITY = 1024
+#: At most this many samples wait between two drains (older ones are dropped first): 68 s of
+#: ATTITUDE at 50 Hz and LOCAL_POSITION_NED at 10 Hz; the pipeline drains at least every frame
+#: and every refinement step.
+_CAPACITY = 4096
 
 
 class AutopilotFeed:

@@ -17,7 +17,11 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   aligned to it from a grid of starts (:meth:`Tracker.relocate`). A pose that passes the
   tracker's gate is ``FixKind.TRACK`` for that frame (verified on it, never the propagated pose
   itself), and tracking goes on from it; a failure counts as a tracking failure (the next frame
-  tries again, from the same fix, until ``failures_before_relocalise``).
+  tries again, from the same fix, until ``failures_before_relocalise``). Without the
+  autopilot's position increments over the gap there is no catching up (``no_odometry``): a
+  keyframe rendered at a held pose far from the vehicle can still match the frame about as well
+  as a right one on a blurry map. During the fix the autopilot samples keep flowing into the
+  motion model (drained at every refinement step).
 - *Tracking*: motion-model prediction (constant velocity, refined by the autopilot's ATTITUDE /
   LOCAL_POSITION_NED when :meth:`on_mavlink_message` is fed) -> :meth:`Tracker.track` against
   the current keyframe -> ``FixKind.TRACK`` with the tracker's Hessian covariance and
@@ -60,6 +64,7 @@ from ..daemon.quality import check
 from ..maps.tile_pack import TilePackError
 from ..prior import PriorEstimate, prepare_image
 from ..tracking import Keyframe, MotionModel, Pyramid, Tracker, gravity_prior
+from ..tracking.motion_model import SOURCE_POSITION
 from ..tracking.tracker import pose_difference
 from .autopilot import AutopilotFeed
 from .global_fix import FixRejected, GlobalFix, global_fix
@@ -207,7 +212,12 @@ class PipelineLocaliser:
             self._count("keyframes_renewed")
 
     def _acquire(self, frame: Frame, control: ProcessControl, t0: float) -> LocalisationResult | None:
-        poll = _poller(control)
+        progress = _poller(control)
+
+        def poll() -> None:  # a fix takes tens of seconds: keep the autopilot samples flowing into the motion model
+            progress()
+            self._feed.drain(self.motion)
+
         camera = frame.camera
         try:
             poll()
@@ -255,6 +265,8 @@ class PipelineLocaliser:
         """The first frame after a slow fix (see the module docstring)."""
         tracker = self._tracker
         prediction = tracker.predict(frame.capture_usec)
+        if prediction.translation != SOURCE_POSITION:  # held or extrapolated over the gap: nothing to verify against
+            return self._tracking_failed("catch_up", ("no_odometry",))
         pyramid = tracker.pyramid(frame.image)
         try:
             keyframe = self._render(tracker.camera, prediction.c2w, pyramid, self._fix.appearance, _poller(control))

@@ -147,11 +147,11 @@ class MotionModel:
     buffered span an autopilot sample still counts; ``extrapolate_us``: how far a position
     sample with a velocity is extrapolated; ``jump_tolerance_m``: the position discontinuity
     that counts as a reset of the autopilot's estimate; ``capacity``: autopilot samples kept per
-    kind (enough to bridge a global fix: at 10 Hz, 2048 samples are 200 s).
+    kind (enough to bridge a global fix: ATTITUDE at 50 Hz, 8192 samples are 164 s).
     """
 
     def __init__(self, r_ned_drb: np.ndarray = R_NED_DRB_SOUTH_BACK, r_body_camera: np.ndarray | None = None,
-                 max_gap_us: int = 1_000_000, tolerance_us: int = 50_000, capacity: int = 2048,
+                 max_gap_us: int = 1_000_000, tolerance_us: int = 50_000, capacity: int = 8192,
                  extrapolate_us: int = 300_000, jump_tolerance_m: float = 0.5, heading_jump_tolerance_deg: float = 1.0) -> None:
         self.r_ned_drb = _rotation(r_ned_drb, "r_ned_drb")
         self.r_body_camera = None if r_body_camera is None else _rotation(r_body_camera, "r_body_camera")
