@@ -18,10 +18,11 @@ from typing import Any
 
 from ..tracking import MotionModel
 
-#: At most this many samples wait between two drains (older ones are dropped first): 68 s of
-#: ATTITUDE at 50 Hz and LOCAL_POSITION_NED at 10 Hz; the pipeline drains at least every frame
-#: and every refinement step.
-_CAPACITY = 4096
+#: At most this many samples wait between two drains (older ones are dropped first): 270 s of
+#: ATTITUDE at 50 Hz and LOCAL_POSITION_NED at 10 Hz. The pipeline drains at every frame and at
+#: every refinement step, but parts of a global fix (tile loading, appearance warm-up) do not
+#: report progress, and a sample lost from around the fix's frame loses the catch-up.
+_CAPACITY = 16384
 
 
 class AutopilotFeed:

@@ -16,7 +16,9 @@ The fix is rejected (:class:`FixRejected`, with a reason) when no tile lies near
 the alignment fails the checks below (thresholds of :class:`~latitude_edge.tracking.TrackerConfig`):
 ``too_few_points``, ``residual`` (RMS), ``inliers``, ``uncertain`` (largest standard
 deviation), ``exposure`` (gain) and ``moved`` (the alignment left the refined pose by more than
-``gate_translation_m`` / ``gate_rotation_deg``: the refinement did not converge).
+``gate_translation_m + relocate_radius_m`` / ``gate_rotation_deg``: the refinement did not
+converge; the polish searches from the refined pose as a catch-up searches from its
+prediction, and the tilt prior may move it along the tilt / shift ambiguity by metres).
 """
 
 from __future__ import annotations
@@ -92,7 +94,7 @@ def _check(alignment: AlignResult, covariance: np.ndarray, refined: np.ndarray, 
         ("uncertain", sigma_m <= cfg.max_sigma_m and np.degrees(sigma_rad) <= cfg.max_sigma_deg,
          f"sigma {sigma_m:.2f} m / {np.degrees(sigma_rad):.2f} deg"),
         ("exposure", cfg.gain_range[0] <= alignment.exposure[0] <= cfg.gain_range[1], f"gain {alignment.exposure[0]:.2f}"),
-        ("moved", moved_m <= cfg.gate_translation_m and turned_deg <= cfg.gate_rotation_deg,
+        ("moved", moved_m <= cfg.gate_translation_m + cfg.relocate_radius_m and turned_deg <= cfg.gate_rotation_deg,
          f"the alignment moved the refined pose by {moved_m:.2f} m / {turned_deg:.2f} deg"),
     )
     for reason, ok, detail in checks:

@@ -28,7 +28,9 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   ``residual`` = the alignment's mean squared luma residual; ``prior_c2w`` is ``None``. A
   failed frame gives ``None``. Keyframe renewal is out of line: the tracker's request is
   rendered on the :class:`~.keyframes.KeyframeWorker` thread and installed at the start of a
-  later frame.
+  later frame; it is rendered at the motion model's pose one renewal lag (request -> install,
+  a running mean, at most 2 s) after the request, so that it lies near the vehicle once
+  installed (under load a render takes about a second: 5-7 m at the demo's speed).
 
 The daemon decides resets: a GLOBAL result is a re-acquisition, whether the daemon is
 ACQUIRING again or still TRACKING (its ``lost_after`` above ``failures_before_relocalise``); it
@@ -73,6 +75,10 @@ from .map_view import MapView
 from .options import PipelineOptions
 
 
+#: The most a keyframe renewal is rendered ahead of its request (microseconds of flight).
+_MAX_RENEWAL_LEAD_US = 2_000_000
+
+
 class PriorSource(Protocol):
     """What gives the pose prior of a frame (:class:`latitude_edge.prior.PosePrior`)."""
 
@@ -110,6 +116,8 @@ class PipelineLocaliser:
         self._tracker: Tracker | None = None
         self._fix: GlobalFix | None = None
         self._fresh_fix = False  # the next frame is the first after a global fix
+        self._renewal_requested_us = 0  # capture time of the frame that asked for the pending keyframe
+        self._renewal_lag_us = 0  # request -> install, capture-time microseconds (running mean)
         self._failures = 0
         self._last_usec = -1
         self._counters: Counter[str] = Counter()
@@ -128,7 +136,7 @@ class PipelineLocaliser:
         self._last_usec = frame.capture_usec
         self._feed.drain(self.motion)
         if self._tracker is not None:
-            self._install_keyframe()
+            self._install_keyframe(frame.capture_usec)
         if self._tracker is not None and self._tracker.camera != frame.camera:
             self._drop("the camera intrinsics changed")
         if self._tracker is not None and self._fresh_fix and self._moved_since_fix(frame.capture_usec):
@@ -160,9 +168,10 @@ class PipelineLocaliser:
 
     def status(self) -> dict[str, Any]:
         """JSON-ready state: ``tracking``, consecutive ``failures``, the capture time of the last
-        frame processed (``last_frame_usec``), ``counters``, ``last_failure`` and the tile cache (``tiles``)."""
+        frame processed (``last_frame_usec``), the keyframe renewal lag (``renewal_lag_ms``, the
+        running mean of request -> install), ``counters``, ``last_failure`` and the tile cache (``tiles``)."""
         return {"tracking": self.tracking, "failures": self._failures, "last_frame_usec": self._last_usec,
-                "counters": self._counters_copy(),
+                "renewal_lag_ms": self._renewal_lag_us / 1000.0, "counters": self._counters_copy(),
                 "last_failure": self._last_failure, "tiles": self.view.store.stats().to_dict()}
 
     def close(self) -> None:
@@ -193,9 +202,10 @@ class PipelineLocaliser:
         self._fresh_fix = False
         self._failures = 0
 
-    def _install_keyframe(self) -> None:
-        """Install the worker's keyframe, if one is ready. A tile error drops the track and is
-        raised (the daemon counts it); another render error is logged and the tracker may ask again."""
+    def _install_keyframe(self, now_us: int) -> None:
+        """Install the worker's keyframe, if one is ready (``now_us``: the frame's capture time,
+        for the renewal lag). A tile error drops the track and is raised (the daemon counts it);
+        another render error is logged and the tracker may ask again."""
         try:
             keyframe = self._worker.take(self._generation)
         except TilePackError:
@@ -210,6 +220,8 @@ class PipelineLocaliser:
         if keyframe is not None:
             self._tracker.set_keyframe(keyframe)
             self._count("keyframes_renewed")
+            lag = min(max(now_us - self._renewal_requested_us, 0), _MAX_RENEWAL_LEAD_US)
+            self._renewal_lag_us = round(0.5 * (self._renewal_lag_us + lag))
 
     def _acquire(self, frame: Frame, control: ProcessControl, t0: float) -> LocalisationResult | None:
         progress = _poller(control)
@@ -256,9 +268,14 @@ class PipelineLocaliser:
         return gravity_prior(self.motion, self.options.tracker, t_us)
 
     def _moved_since_fix(self, t_us: int) -> bool:
-        """Whether the prediction at ``t_us`` left the fix's pose by the keyframe-renewal distance."""
+        """Whether the prediction at ``t_us`` left the fix's pose by the keyframe-renewal distance
+        (logged as ``fix_carried``: how far, from which sources, over how long)."""
         tracker, cfg = self._tracker, self.options.tracker
-        moved_m, turned_deg = pose_difference(tracker.predict(t_us).c2w, tracker.motion.last[1])
+        fix_us, fix_c2w = tracker.motion.last
+        prediction = tracker.predict(t_us)
+        moved_m, turned_deg = pose_difference(prediction.c2w, fix_c2w)
+        self._events.event(logging.INFO, "fix_carried", gap_s=round((t_us - fix_us) * 1e-6, 2), moved_m=round(moved_m, 2),
+                           turned_deg=round(turned_deg, 2), translation=prediction.translation, rotation=prediction.rotation)
         return moved_m > cfg.renew_translation_m or turned_deg > cfg.renew_rotation_deg
 
     def _catch_up(self, frame: Frame, control: ProcessControl, t0: float) -> LocalisationResult | None:
@@ -295,7 +312,13 @@ class PipelineLocaliser:
         tracker = self._tracker
         out = tracker.track(frame.capture_usec, frame.image)
         if out.keyframe_requested:
-            self._worker.submit(self._generation, self._render_job(tracker.camera, tracker.request.c2w, tracker.request.guide))
+            request = tracker.request
+            # Rendered where the vehicle will be once the keyframe is installed (the last renewals'
+            # lag ahead, motion model), not where it was asked for: under load a render takes a
+            # second, i.e. 5-7 m at the demo's speed. Pixels are still chosen on the request's frame.
+            ahead = tracker.motion.predict(request.t_us + self._renewal_lag_us).c2w if self._renewal_lag_us else request.c2w
+            self._renewal_requested_us = request.t_us
+            self._worker.submit(self._generation, self._render_job(tracker.camera, ahead, request.guide))
         if not out.ok:
             return self._tracking_failed("tracking", out.failures)
         self._failures = 0

@@ -251,6 +251,12 @@ class AutopilotEmulator:
 
     # -- status -------------------------------------------------------------------------------
 
+    @property
+    def streaming(self) -> bool:
+        """Whether the emulator knows the companion's address (it streams its telemetry to it)."""
+        with self._lock:
+            return self._boot.peer is not None
+
     def status(self) -> dict:
         """A snapshot: boot, health, origin, filter state and its current errors."""
         now = self._clock.now_us()

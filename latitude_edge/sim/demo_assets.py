@@ -15,6 +15,7 @@ set whose files are missing or were replaced, naming the file).
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from ..maps.files import MapFileError, read_versioned_json, sha256_hex, write_json
@@ -31,19 +32,21 @@ class AssetsError(ValueError):
 
 def asset_files(assets: Path, options: dict) -> list[str]:
     """The files of a set: the config, every file under the ``map`` directory and the
-    ``regressor`` named by the ``[localiser.options]`` table ``options`` (relative paths)."""
+    ``regressor`` named by the ``[localiser.options]`` table ``options`` (relative paths; both
+    must lie inside ``assets``, an absolute path)."""
+    assets = Path(os.path.normpath(assets))
     files = [CONFIG]
     for key in ("map", "regressor"):
         value = options.get(key)
         if not isinstance(value, str) or not value:
             raise AssetsError(f"{assets / CONFIG}: [localiser.options] {key}: expected a path inside {assets}, got {value!r}")
-        path = (assets / value).resolve()
-        if not path.is_relative_to(assets.resolve()):
+        path = Path(os.path.normpath(assets / value))
+        if not path.is_relative_to(assets):
             raise AssetsError(f"{assets / CONFIG}: [localiser.options] {key}: {path} is outside the assets directory {assets}")
         if not path.exists():
             raise AssetsError(f"{path}: missing ([localiser.options] {key} of {assets / CONFIG})")
         found = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-        files += [p.relative_to(assets.resolve()).as_posix() for p in found]
+        files += [p.relative_to(assets).as_posix() for p in found]
     return sorted(set(files))
 
 

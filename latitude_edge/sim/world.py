@@ -11,8 +11,10 @@ and sends MAVLink to :attr:`World.mavlink_connection` (the emulator) or to an ex
 autopilot.
 
 Time: a :class:`~.sim_clock.SimClock` on the daemon's clock; :meth:`World.fly` starts the
-flight (t = 0: the mission's first hover) and runs it for the requested duration with the
-scheduled :class:`Faults`, then stops camera and emulator and returns a :class:`FlightRecord`.
+flight (t = 0: the mission's first hover) once the emulator streams its telemetry to the
+daemon (a real autopilot streams long before a flight; the daemon's motion model needs the
+samples around its first frame), runs it for the requested duration with the scheduled
+:class:`Faults`, then stops camera and emulator and returns a :class:`FlightRecord`.
 Frames: local NED metres / body FRD for the vehicle, metric DRB for camera poses.
 """
 
@@ -43,6 +45,10 @@ from .vpe_rules import Truth, VpeRuleParams
 CITY_SEED, CITY_PRESET = 0, "default"
 TRUTH_SAMPLE_US = 100_000
 _STATUS_PERIOD_S = 1.0
+#: How long a flight waits for the emulator to stream to the daemon, and how much telemetry it
+#: lets through before t = 0 (seconds).
+_STREAM_WAIT_S = 10.0
+_STREAM_LEAD_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -231,6 +237,11 @@ class World:
         """
         duration_s = min(float(duration_s), self.trajectory.duration_us * 1e-6)
         f = self.faults
+        if self.emulator is not None:
+            deadline = time.monotonic() + _STREAM_WAIT_S
+            while not self.emulator.streaming and time.monotonic() < deadline and keep_going():
+                time.sleep(0.05)
+            time.sleep(_STREAM_LEAD_S)
         start = self.clock.start()
         to_us = lambda s: round(s * 1e6)  # noqa: E731
         for a, b in f.camera_off:
