@@ -218,3 +218,14 @@ def test_config_samples_override_the_maps_without_touching_it(scene):
     refine_pose(image, scene_camera(), START, spy, FAST.replace(steps=2, coarse_samples=8, fine_samples=0))
     assert [c["samples"] for c in spy.calls] == [(8, 0)] * 4  # the subclass survived the override
     assert (spy.sampling.coarse_samples, spy.sampling.fine_samples) == (16, 16)
+
+
+def test_precise_phase_renders_with_the_maps_samples(scene):
+    renderer, image = scene
+    spy = SpyRenderer(renderer)
+    refine_pose(image, scene_camera(), START, spy, FAST.replace(steps=4, coarse_samples=8, fine_samples=0,
+                                                                precise_from_step=2))
+    # residual before, steps 0-1 with the config's samples, steps 2-3 and the residual after with the map's
+    assert [c["samples"] for c in spy.calls] == [(16, 16), (8, 0), (8, 0), (16, 16), (16, 16), (16, 16)]
+    with pytest.raises(ValueError, match="refine.precise_from_step: expected an integer >= 0"):
+        FAST.replace(precise_from_step=-1)

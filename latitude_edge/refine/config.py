@@ -10,7 +10,9 @@ Presets (:data:`PRESETS`): ``paper`` (LATITUDE as published: 500 steps x 2048 ra
 samples, TDLF alpha0 = 40 % of L updated every 50 steps, translation in normalised units as
 upstream) and ``edge`` (300 steps x 256 rays x 32+32 samples, TDLF updated every 20 steps, lr
 decayed 0.8x per 60 steps, early stop on the pose alone after 200 steps: with 256 rays the loss
-is too noisy for the plateau rule, which stopped 4 m starts at ~1 m). The edge preset's translation unit is
+is too noisy for the plateau rule, which stopped 4 m starts at ~1 m; from step 150 on, the map's
+own samples per ray: started at the truth on a test-flight image, 32+32 samples throughout
+drifted to 0.58 m / 0.40 deg, the map's 64+64 from step 200 to 0.19 m / 0.19 deg). The edge preset's translation unit is
 30 m, about half the survey altitude, so that one Adam step (lr 0.01: 0.3 m) shifts the image
 about as much as a rotation step (0.01 rad) does; in the normalised units of the demo map
 (pose_scale_factor 169 m: 1.7 m per step) the first steps overshot and 4 m starts ended 25-36 m
@@ -40,7 +42,10 @@ class RefineConfig:
     """Everything that steers :func:`latitude_edge.refine.refine_pose`.
 
     Budget: ``steps`` Adam steps of ``rays_per_step`` pixels each; ``coarse_samples`` /
-    ``fine_samples`` per ray (``None``: the map's :class:`~latitude_edge.nerf.config.SamplingConfig`).
+    ``fine_samples`` per ray (``None``: the map's :class:`~latitude_edge.nerf.config.SamplingConfig`);
+    from step ``precise_from_step`` on (``None``: never) the map's own samples per ray instead,
+    which the reported residuals then use too (fewer samples are cheaper while the bands open
+    but bias the converged pose).
 
     Optimiser: learning rate at step k is ``lr * lr_decay_base ** (k / lr_decay_steps)``
     (upstream: 0.01 * 0.8^(k/100)), for the pose and (if optimised) the appearance vector
@@ -89,6 +94,7 @@ class RefineConfig:
     rays_per_step: int = 2048
     coarse_samples: int | None = None
     fine_samples: int | None = None
+    precise_from_step: int | None = None
     lr: float = 0.01
     lr_decay_base: float = 0.8
     lr_decay_steps: float = 100.0
@@ -124,7 +130,7 @@ class RefineConfig:
             _check_int(name, getattr(self, name), 1)
         for name in ("dilation_iterations", "min_steps", "seed", "appearance_warmup_steps"):
             _check_int(name, getattr(self, name), 0)
-        for name in ("coarse_samples", "fine_samples", "eval_rays", "appearance_index"):
+        for name in ("coarse_samples", "fine_samples", "eval_rays", "appearance_index", "precise_from_step"):
             if getattr(self, name) is not None:
                 _check_int(name, getattr(self, name), 2 if name == "coarse_samples" else (1 if name == "eval_rays" else 0))
         for name in ("lr", "lr_decay_base", "lr_decay_steps", "appearance_lr", "converge_translation_m", "converge_rotation_deg"):
@@ -188,7 +194,7 @@ PRESETS: dict[str, RefineConfig] = {
     "edge": RefineConfig(steps=300, rays_per_step=256, coarse_samples=32, fine_samples=32, band_update_every=20,
                          lr_decay_steps=60.0, translation_unit_m=30.0, appearance_warmup_steps=30,
                          appearance_lr=0.05, convergence=True, converge_window=20, converge_loss_rel=None,
-                         min_steps=200),
+                         min_steps=200, precise_from_step=150),
 }
 
 

@@ -45,7 +45,12 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
     """
     t_start = time.perf_counter()
     _check_inputs(image, camera, c2w_init)
+    # From ``precise_from_step`` on (and for the reported residuals) the map's own samples per
+    # ray: the edge preset's 32+32 biased the converged pose by ~0.6 m on the demo map.
+    precise = renderer
     renderer = _with_samples(renderer, config)
+    if config.precise_from_step is None:
+        precise = renderer
     scale = renderer.normalisation.pose_scale_factor
     radius = config.cell_radius_m if config.cell_radius_m is not None else 0.5 * scale
     generator = torch.Generator().manual_seed(config.seed)
@@ -66,7 +71,7 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
 
         def residual(c2w: np.ndarray, appearance: Appearance) -> float:
             with torch.no_grad():
-                rgb, _ = renderer.render_pixels(camera, torch.as_tensor(c2w), eval_uv,
+                rgb, _ = precise.render_pixels(camera, torch.as_tensor(c2w), eval_uv,
                                                 appearance.tensor(), cells=cells)
             return float(torch.mean((rgb - eval_rgb) ** 2))
 
@@ -98,7 +103,8 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
             xyz_w = schedule.weights(xyz_bands, step)
             dir_w = schedule.weights(dir_bands, step)
             uv, observed = sampler.sample(config.rays_per_step)
-            rgb, _ = renderer.render_pixels(camera, pose.c2w(), uv, appearance.tensor(),
+            phase = precise if config.precise_from_step is not None and step >= config.precise_from_step else renderer
+            rgb, _ = phase.render_pixels(camera, pose.c2w(), uv, appearance.tensor(),
                                             xyz_band_weights=xyz_w, dir_band_weights=dir_w, cells=cells)
             loss = torch.mean((rgb - observed) ** 2)
             optimiser.zero_grad(set_to_none=True)
