@@ -263,8 +263,9 @@ def test_a_slow_fix_is_caught_up_with_delta_odometry(scene):
         velocity = R_NED_DRB_SOUTH_BACK @ ((PATH[1][:, 3] - PATH[0][:, 3]) / (FRAME_US * 1e-6))
         for k in range(8):
             ned = R_NED_DRB_SOUTH_BACK @ PATH[k][:, 3] + np.array([20.0, -5.0, 3.0])
-            msg = SimpleNamespace(x=ned[0], y=ned[1], z=ned[2], vx=velocity[0], vy=velocity[1], vz=velocity[2])
-            localiser.on_mavlink_message("LOCAL_POSITION_NED", msg, frame(image_at(PATH[k]), k).capture_usec)
+            t_us = frame(image_at(PATH[k]), k).capture_usec
+            msg = SimpleNamespace(x=ned[0], y=ned[1], z=ned[2], vx=velocity[0], vy=velocity[1], vz=velocity[2], time_boot_ms=t_us // 1000)
+            localiser.on_mavlink_message("LOCAL_POSITION_NED", msg, t_us)
         caught = localiser.process(frame(image_at(PATH[6]), 6), ctl)
         assert caught is not None and caught.kind is FixKind.TRACK, localiser.status()["last_failure"]
         assert pose_error(caught.c2w, PATH[6])[0] < 0.5

@@ -12,7 +12,7 @@ import pytest
 
 from latitude_edge.tracking import KeyframeConfig, MotionModel, Pyramid, render_keyframe
 from latitude_edge.tracking.motion_model import SOURCE_ATTITUDE, SOURCE_POSITION
-from latitude_edge.pipeline.autopilot import AutopilotFeed
+from latitude_edge.pipeline.autopilot import AutopilotFeed, BootClock
 from latitude_edge.pipeline.keyframes import Cancelled, KeyframeWorker, render_keyframe_polled
 from test_pipeline_scene import CAMERA, PATH, image_at, one_torch_thread  # noqa: F401
 from test_refine_scene import build_renderer
@@ -93,9 +93,12 @@ def test_autopilot_samples_reach_the_motion_model():
     body = motion.r_ned_drb @ PATH[0][:, :3] @ R_BODY_CAMERA.T
     heading = float(np.arctan2(body[1, 0], body[0, 0]))  # the autopilot's heading agrees with the estimate's
     for t in (900_000, 1_000_000, 1_100_000):
-        feed.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=0.0, pitch=0.0, yaw=heading + 0.1 * (t / 1e6 - 1.0), yawspeed=0.1), t)
-        feed.on_mavlink_message("LOCAL_POSITION_NED", SimpleNamespace(x=t / 1e6, y=0.0, z=-50.0, vx=1.0, vy=0.0, vz=0.0), t)
-    feed.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=float("nan"), pitch=0.0, yaw=0.0, yawspeed=0.0), 1_200_000)
+        feed.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=0.0, pitch=0.0, yaw=heading + 0.1 * (t / 1e6 - 1.0), yawspeed=0.1,
+                                                          time_boot_ms=t // 1000), t)
+        feed.on_mavlink_message("LOCAL_POSITION_NED", SimpleNamespace(x=t / 1e6, y=0.0, z=-50.0, vx=1.0, vy=0.0, vz=0.0,
+                                                                           time_boot_ms=t // 1000), t)
+    feed.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=float("nan"), pitch=0.0, yaw=0.0, yawspeed=0.0, time_boot_ms=1200),
+                            1_200_000)
     feed.on_mavlink_message("HEARTBEAT", SimpleNamespace(), 1_000_000)
     assert feed.drain(motion) == 6 and feed.drain(motion) == 0  # the NaN one is skipped
     p = motion.predict(1_100_000)
@@ -104,6 +107,19 @@ def test_autopilot_samples_reach_the_motion_model():
     np.testing.assert_allclose(p.c2w[:, 3] - PATH[0][:, 3], [0.0, 0.0, -0.1], atol=1e-9)
     ahead = motion.predict(1_300_000)  # 200 ms past the last position sample: along its 1 m/s north
     np.testing.assert_allclose(ahead.c2w[:, 3] - PATH[0][:, 3], [0.0, 0.0, -0.3], atol=1e-9)
+
+
+def test_boot_clock_keeps_the_autopilots_spacing_through_a_burst():
+    """Samples 100 ms apart on the autopilot arrive 2-8 ms late, then a 1.5 s stall delivers
+    fifteen at once: their stamps stay 100 ms apart; a reboot restarts the estimate."""
+    clock = BootClock()
+    rng = np.random.default_rng(0)
+    stamps = [clock.stamp(k * 100, 5_000_000 + k * 100_000 + int(rng.uniform(2_000, 8_000))) for k in range(10)]
+    burst = [clock.stamp(k * 100, 5_000_000 + 2_500_000) for k in range(10, 25)]  # all read at t = 7.5 s
+    steps = np.diff(stamps + burst)
+    assert np.all(np.abs(steps - 100_000) <= 6_000) and stamps[0] - 5_000_000 < 8_100
+    after_reboot = clock.stamp(50, 9_000_000)  # time_boot_ms back to 50 ms
+    assert after_reboot == 9_000_000
 
 
 def test_the_mavlink_link_hands_autopilot_messages_to_the_hook():

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 import torch
 
 from latitude_edge.geometry import so3_exp
-from latitude_edge.tracking.aligner import AlignConfig, GravityPrior, align
+from latitude_edge.tracking.aligner import AlignConfig, GravityPrior, RotationPrior, align
 from latitude_edge.tracking.covariance import pose_covariance
 from latitude_edge.tracking.flops import POINT_FLOPS, flops_per_frame, normal_equation_flops
 from latitude_edge.tracking.keyframe import keyframe_from_rgbd
@@ -171,3 +172,19 @@ def test_gravity_prior_rejects_bad_arguments():
         GravityPrior(DOWN_MAP, DOWN_MAP, 0.0)
     with pytest.raises(ValueError, match="residual_inflation"):
         GravityPrior(DOWN_MAP, DOWN_MAP, 0.01, float("nan"))
+
+
+def test_rotation_prior_holds_the_predicted_heading(keyframe):
+    """A tight rotation prior 0.5 degrees off about the optical axis wins over the image there;
+    a loose one leaves the image's answer."""
+    truth = pose(1)
+    turn = so3_exp(torch.tensor([0.0, 0.0, np.radians(0.5)], dtype=torch.float64)).numpy()
+    predicted = truth[:, :3] @ turn  # turned about the camera's own z axis
+    pyramid = Pyramid.build(frame(1)[0], LEVELS)
+    tight = align(keyframe, pyramid, CAMERA, pose(0), config=ALIGN, rotation=RotationPrior(predicted, np.radians(0.005), 9.0))
+    loose = align(keyframe, pyramid, CAMERA, pose(0), config=ALIGN, rotation=RotationPrior(predicted, np.radians(20.0), 9.0))
+    angle = lambda a, b: np.degrees(np.linalg.norm(cv2.Rodrigues(a.T @ b)[0]))  # noqa: E731
+    assert angle(tight.c2w[:, :3], predicted) < 0.1
+    assert angle(loose.c2w[:, :3], truth[:, :3]) < 0.25 and angle(loose.c2w[:, :3], predicted) > 0.3
+    with pytest.raises(ValueError, match="c2w_rotation"):
+        RotationPrior(np.ones((3, 3)), 0.01)

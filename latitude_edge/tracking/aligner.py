@@ -36,6 +36,12 @@ terms by ``residual_inflation`` times the level's initial residual variance over
 ``sigma_rad^2`` (the IRLS weights are unit-free; neighbouring pixels share their render
 errors, so the plain residual variance overstates what the image knows), so the Gauss-Newton
 matrix, and the covariance ``residual_inflation x residual variance x its inverse``, include it.
+
+Rotation prior (optional, :class:`RotationPrior`): the motion model's predicted rotation when
+it comes from the autopilot's gyro-driven attitude increments: ``r_R = log(R_pred^T R)`` (camera
+axes), Jacobian the identity to first order, weighed as the gravity prior. Over ground with
+little texture the photometric fit barely constrains the heading and drifts by degrees within
+a second while its residual stays small; the prior holds it to the gyro's increment.
 """
 
 from __future__ import annotations
@@ -131,6 +137,26 @@ class GravityPrior:
 
 
 @dataclass(frozen=True)
+class RotationPrior:
+    """A predicted camera rotation ``c2w_rotation`` (3, 3, metric DRB c2w) with standard
+    deviation ``sigma_rad`` (each axis), weighed with ``residual_inflation`` as :class:`GravityPrior`."""
+
+    c2w_rotation: np.ndarray
+    sigma_rad: float
+    residual_inflation: float = 1.0
+
+    def __post_init__(self) -> None:
+        r = np.asarray(self.c2w_rotation, dtype=np.float64)
+        if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6):
+            raise ValueError(f"rotation prior c2w_rotation: expected a 3 x 3 rotation, got {self.c2w_rotation!r}")
+        object.__setattr__(self, "c2w_rotation", r)
+        for name in ("sigma_rad", "residual_inflation"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"rotation prior {name}: expected a positive number, got {v!r}")
+
+
+@dataclass(frozen=True)
 class AlignResult:
     """Outcome of :func:`align` (statistics of the finest level at the final estimate).
 
@@ -171,10 +197,13 @@ class _Problem:
     down axis in the keyframe camera frame."""
 
     def __init__(self, ref: KeyframeLevel, frame: PyramidLevel, level: int, camera: PinholeCamera,
-                 config: AlignConfig, gravity: GravityPrior | None = None, down_keyframe: np.ndarray | None = None) -> None:
+                 config: AlignConfig, gravity: GravityPrior | None = None, down_keyframe: np.ndarray | None = None,
+                 rotation: RotationPrior | None = None, r_wk: np.ndarray | None = None) -> None:
         self.ref, self.frame, self.camera, self.config = ref, frame, camera, config
         self.gravity, self.down_keyframe = gravity, down_keyframe
+        self.rotation, self.r_wk = rotation, r_wk
         self.prior_weight = 0.0
+        self.rotation_weight = 0.0
         self.scale = float(1 << level)
         self.columns = config.columns(level)
         depth = -ref.points[:, 2]
@@ -211,19 +240,30 @@ class _Problem:
         jac = jac[:, self.columns]
         jw = jac * weight[:, None]
         lin = _Linearisation(cost, jw.T @ jac, jw.T @ r, r, weight, valid)
-        if self.gravity is not None and self.prior_weight > 0:
-            self._add_gravity(lin, t_ck)
+        self._add_priors(lin, t_ck)
         return lin
 
     def weigh_prior(self, lin: _Linearisation, t_ck: np.ndarray) -> None:
-        """Fix the gravity prior's weight for this level from the residual variance of ``lin``
-        (the level's first linearisation at ``t_ck``, without the prior) and add the prior to it."""
-        if self.gravity is None:
-            return
+        """Fix the priors' weights for this level from the residual variance of ``lin`` (the
+        level's first linearisation at ``t_ck``, without priors) and add the priors to it."""
         n = int(lin.valid.sum())
-        variance = float((lin.weight[lin.valid] * lin.residual[lin.valid] ** 2).sum() / max(n, 1))
-        self.prior_weight = self.gravity.residual_inflation * max(variance, 1e-12) / self.gravity.sigma_rad ** 2
-        self._add_gravity(lin, t_ck)
+        variance = max(float((lin.weight[lin.valid] * lin.residual[lin.valid] ** 2).sum() / max(n, 1)), 1e-12)
+        if self.gravity is not None:
+            self.prior_weight = self.gravity.residual_inflation * variance / self.gravity.sigma_rad ** 2
+        if self.rotation is not None:
+            self.rotation_weight = self.rotation.residual_inflation * variance / self.rotation.sigma_rad ** 2
+        self._add_priors(lin, t_ck)
+
+    def _add_priors(self, lin: _Linearisation, t_ck: np.ndarray) -> None:
+        if self.prior_weight > 0:
+            self._add_gravity(lin, t_ck)
+        if self.rotation_weight > 0:
+            r_wc = self.r_wk @ t_ck[:3, :3].T
+            e = cv2.Rodrigues(self.rotation.c2w_rotation.T @ r_wc)[0].ravel()  # log(R_pred^T R), camera axes
+            lam = self.rotation_weight
+            lin.cost += 0.5 * lam * float(e @ e)
+            lin.hessian[3:6, 3:6] += lam * np.eye(3)
+            lin.gradient[3:6] += lam * e
 
     def _add_gravity(self, lin: _Linearisation, t_ck: np.ndarray) -> None:
         a = t_ck[:3, :3] @ self.down_keyframe  # R^T d: the map's down axis in the current camera frame
@@ -263,10 +303,11 @@ def _apply(t_ck: np.ndarray, exposure: np.ndarray, d: np.ndarray) -> tuple[np.nd
 
 def align(keyframe: Keyframe, frame: Pyramid, camera: PinholeCamera, c2w_init: np.ndarray,
           exposure_init: tuple[float, float] = (1.0, 0.0), config: AlignConfig = AlignConfig(),
-          gravity: GravityPrior | None = None) -> AlignResult:
+          gravity: GravityPrior | None = None, rotation: RotationPrior | None = None) -> AlignResult:
     """Align ``frame`` (the pyramid of the observed, undistorted image of ``camera``) to
     ``keyframe`` starting from ``c2w_init`` (3, 4) metric DRB and ``exposure_init`` ``(a, b)``,
-    with the autopilot's ``gravity`` as a tilt prior when given (see the module docstring).
+    with the autopilot's ``gravity`` as a tilt prior and a predicted ``rotation`` as a rotation
+    prior when given (see the module docstring).
 
     The pyramid needs at least as many levels as the keyframe, and ``config.iterations`` one
     entry per keyframe level. Never raises on bad image content: look at the result's
@@ -287,7 +328,8 @@ def align(keyframe: Keyframe, frame: Pyramid, camera: PinholeCamera, c2w_init: n
     iterations = [0] * n_levels
     converged = False
     for level in reversed(range(n_levels)):  # ends on level 0: ``lin`` is the finest level's
-        problem = _Problem(keyframe.levels[level], frame.levels[level], level, camera, config, gravity, down_keyframe)
+        problem = _Problem(keyframe.levels[level], frame.levels[level], level, camera, config, gravity, down_keyframe,
+                           rotation, keyframe.c2w[:, :3])
         lin = problem.linearise(t_ck, exposure)
         converged = False
         if lin.valid.sum() < config.min_points:
