@@ -36,6 +36,7 @@ demo: $(STAMP)
 
 # Rebuilds the demo map from scratch: survey, test flight, Mega-NeRF cells (edge profile), tile pack.
 # The training settings are the ones the committed map was built with (docs/results/demo-map/).
+# Then the demo regressor on that map, with the settings it was built with (docs/results/demo-regressor/).
 demo-assets: $(STAMP)
 	rm -rf $(RUNS)/survey-seed0 $(RUNS)/testflight-seed0 $(RUNS)/demo-map-ckpt $(DEMO)/map
 	$(BIN)/latitude-export synth --seed 0 --preset default --out $(RUNS)/survey-seed0
@@ -47,6 +48,14 @@ demo-assets: $(STAMP)
 	mkdir -p docs/results/demo-map
 	cp $(RUNS)/demo-map-ckpt/report.md $(RUNS)/demo-map-ckpt/report.json $(RUNS)/demo-map-ckpt/val_views.png \
 	  $(RUNS)/demo-map-ckpt/curves.png docs/results/demo-map/
+	rm -rf $(RUNS)/demo-regressor-ckpt
+	OMP_NUM_THREADS=1 $(BIN)/latitude-export train-regressor --data $(RUNS)/survey-seed0 --map $(DEMO)/map --out $(RUNS)/demo-regressor-ckpt \
+	  --profile edge --input-size 120x60 --epochs 160 --lr 1e-3 --lr-final 1e-5 --threads 1 --aug-height-m 60 --aug-width-m 60 \
+	  --aug-theta-deg 15 --aug-views-per-pose 3 --aug-refresh-every 40 --aug-render-scale 0.25
+	$(BIN)/latitude-export onnx --checkpoint $(RUNS)/demo-regressor-ckpt/regressor.safetensors --out $(DEMO)/regressor.onnx
+	mkdir -p docs/results/demo-regressor/training
+	cp $(RUNS)/demo-regressor-ckpt/report.md $(RUNS)/demo-regressor-ckpt/report.json $(RUNS)/demo-regressor-ckpt/loss.png \
+	  docs/results/demo-regressor/training/
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache
