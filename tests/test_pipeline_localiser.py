@@ -274,3 +274,44 @@ def test_a_slow_fix_is_caught_up_with_delta_odometry(scene):
         assert nxt is not None and nxt.kind is FixKind.TRACK and pose_error(nxt.c2w, PATH[7])[0] < 0.5
     finally:
         localiser.close()
+
+
+def test_a_relocalisation_after_a_verified_track_starts_from_the_odometry(scene):
+    """The track is verified on frame 1, then the daemon goes LOST (reset); the next global fix
+    (frame 4) starts from frame 1's pose carried by the autopilot's increments, not from the
+    regressor (2.9 m off by construction)."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
+    from latitude_edge.geometry import matrix_to_euler321
+
+    from test_pipeline_scene import FRAME_US
+
+    localiser = build_localiser(scene.config())
+    r_body_camera = np.array(scene.config().mount.r_body_camera)
+    velocity = R_NED_DRB_SOUTH_BACK @ ((PATH[1][:, 3] - PATH[0][:, 3]) / (FRAME_US * 1e-6))
+    yaw_rate = np.radians(0.5) / (FRAME_US * 1e-6)  # the path turns 0.5 degrees a frame
+    try:
+        ctl = control()
+        for k in range(6):  # the autopilot streams from the start
+            t_us = frame(image_at(PATH[k]), k).capture_usec
+            ned = R_NED_DRB_SOUTH_BACK @ PATH[k][:, 3]
+            rpy = matrix_to_euler321(torch.from_numpy(R_NED_DRB_SOUTH_BACK @ PATH[k][:, :3] @ r_body_camera.T)).numpy()
+            localiser.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=rpy[0], pitch=rpy[1], yaw=rpy[2], yawspeed=yaw_rate,
+                                                                     time_boot_ms=t_us // 1000), t_us)
+            localiser.on_mavlink_message("LOCAL_POSITION_NED", SimpleNamespace(x=ned[0], y=ned[1], z=ned[2], vx=velocity[0],
+                                                                               vy=velocity[1], vz=velocity[2],
+                                                                               time_boot_ms=t_us // 1000), t_us)
+        assert localiser.process(frame(image_at(PATH[0]), 0), ctl).kind is FixKind.GLOBAL
+        tracked = localiser.process(frame(image_at(PATH[1]), 1), ctl)
+        assert tracked is not None and tracked.kind is FixKind.TRACK
+        localiser.reset()
+        refix = localiser.process(frame(image_at(PATH[4]), 4), ctl)
+        assert refix is not None and refix.kind is FixKind.GLOBAL
+        assert localiser.status()["counters"]["fix_from_odometry"] == 1
+        assert pose_error(refix.prior_c2w, PATH[4])[0] < 0.5 < pose_error(prior_truth(PATH[4]), PATH[4])[0]
+        assert pose_error(refix.c2w, PATH[4])[0] < 0.3
+    finally:
+        localiser.close()

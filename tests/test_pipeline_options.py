@@ -14,6 +14,7 @@ import torch
 from latitude_edge.config import load_config
 from latitude_edge.daemon import factory
 from latitude_edge.daemon.localiser import Localiser
+from latitude_edge.refine import preset
 from latitude_edge.pipeline import PipelineLocaliser, build_localiser, parse_options
 from latitude_edge.pipeline.options import OPTION_KEYS
 from test_pipeline_scene import GEO, one_torch_thread, scene  # noqa: F401
@@ -51,7 +52,8 @@ def test_bad_options_name_the_key(scene, tmp_path, changes, message):
 def test_defaults_and_overrides(scene, tmp_path):
     opts = parse_options(_options(scene), tmp_path)
     assert (opts.tile_cache_bytes, opts.prior_threads, opts.torch_threads, opts.failures_before_relocalise) == (512 << 20, 1, 1, 2)
-    assert opts.refine.steps == 200 and opts.keyframe_appearance == "refined" and opts.keyframe_samples is None
+    assert opts.refine == preset("edge") and opts.keyframe_appearance == "refined" and opts.keyframe_samples is None
+    assert opts.anchor_max_age_s == 120.0
     assert not opts.tracker.renew_inline and opts.tracker.keyframe.levels == 4
     opts = parse_options(_options(scene, tile_cache_mb=1.5, refine_preset="paper", refine={"steps": 7, "appearance": "mean"},
                                   tracker={"renew_translation_m": 3.0, "gain_range": [0.5, 2.0],

@@ -179,3 +179,14 @@ def test_euler_helper_matches_geometry():
     # The test's ATTITUDE synthesis relies on the project's 3-2-1 convention round trip.
     rpy = torch.tensor([0.1, -0.2, 2.5], dtype=torch.float64)
     np.testing.assert_allclose(matrix_to_euler321(euler321_to_matrix(rpy)).numpy(), rpy.numpy(), atol=1e-12)
+
+
+def test_carry_uses_the_autopilot_increments_alone():
+    model = MotionModel(r_body_camera=R_BODY_CAMERA)
+    assert model.carry(0, constant_velocity(0), 1_000_000) is None  # no samples: nothing to carry with
+    for t in range(0, 2_000_001, 100_000):
+        c2w = manoeuvre(t)
+        model.add_attitude(t, *_ned_body(c2w))
+        model.add_local_position(t, *_autopilot_position(c2w))
+    np.testing.assert_allclose(model.carry(300_000, manoeuvre(300_000), 1_700_000), manoeuvre(1_700_000), atol=0.05)
+    assert model.last is None  # carrying touches no estimate

@@ -4,7 +4,11 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
 
 - *No track* (start, after :meth:`reset`, or after ``failures_before_relocalise`` tracking
   failures in a row): regressor prior (onnxruntime) -> :func:`.global_fix.global_fix` (tiles,
-  TDLF refinement, keyframe, covariance). A fix that fails its own checks or the daemon's gate
+  TDLF refinement, keyframe, covariance). After a track that had verified poses was dropped,
+  its last verified pose carried to the frame by the autopilot's delta odometry replaces the
+  regressor as the refinement's start (``prior_c2w``, counter ``fix_from_odometry``) for
+  ``anchor_max_age_s``: it is metres off where a regressor is tens, and on a blurry map a
+  refinement started at the wrong place can settle there with residuals that pass every gate. A fix that fails its own checks or the daemon's gate
   (:func:`latitude_edge.daemon.quality.check` without the motion check, so the track never
   starts from a fix the daemon would refuse) gives ``None``; otherwise the tracker starts at
   it and the result is ``FixKind.GLOBAL`` with ``prior_c2w`` = the regressor's pose. A fix
@@ -116,6 +120,8 @@ class PipelineLocaliser:
         self._tracker: Tracker | None = None
         self._fix: GlobalFix | None = None
         self._fresh_fix = False  # the next frame is the first after a global fix
+        self._verified = False  # the current track has a pose verified by tracking (not just its fix)
+        self._anchor: tuple[int, np.ndarray] | None = None  # the last verified pose of a dropped track
         self._renewal_requested_us = 0  # capture time of the frame that asked for the pending keyframe
         self._renewal_lag_us = 0  # request -> install, capture-time microseconds (running mean)
         self._failures = 0
@@ -196,10 +202,13 @@ class PipelineLocaliser:
     def _drop(self, why: str) -> None:
         if self._tracker is not None:
             self._events.event(logging.INFO, "track_dropped", reason=why)
+            if self._verified and self._tracker.motion.last is not None:
+                self._anchor = self._tracker.motion.last
         self._generation = self._worker.cancel()
         self._tracker = None
         self._fix = None
         self._fresh_fix = False
+        self._verified = False
         self._failures = 0
 
     def _install_keyframe(self, now_us: int) -> None:
@@ -233,11 +242,15 @@ class PipelineLocaliser:
         camera = frame.camera
         try:
             poll()
-            prior = self.prior.predict(frame.image)
+            prior_c2w = self._carried_anchor(frame.capture_usec)
+            if prior_c2w is None:
+                prior_c2w = self.prior.predict(frame.image).c2w_metric
+            else:
+                self._count("fix_from_odometry")
             t1 = time.perf_counter()
             poll()
             image = prepare_image(frame.image, camera.height, camera.width)
-            fix = global_fix(image, camera, prior.c2w_metric, self.view, self.options, poll,
+            fix = global_fix(image, camera, prior_c2w, self.view, self.options, poll,
                              lambda: self._gravity(frame.capture_usec))
         except Cancelled:
             self._count("cancelled")
@@ -246,7 +259,7 @@ class PipelineLocaliser:
             self._fail("fix_" + e.reason, e.detail)
             return None
         timing = {"prior": 1e3 * (t1 - t0), **fix.timing_ms, "total": 1e3 * (time.perf_counter() - t0)}
-        result = LocalisationResult(fix.c2w, fix.covariance, fix.residual, FixKind.GLOBAL, prior.c2w_metric, timing)
+        result = LocalisationResult(fix.c2w, fix.covariance, fix.residual, FixKind.GLOBAL, prior_c2w, timing)
         verdict = check(result, frame.capture_usec, self.gate, None)
         if not verdict.ok:
             self._fail("fix_gate_" + verdict.reason, verdict.detail)
@@ -261,6 +274,18 @@ class PipelineLocaliser:
         tracker = Tracker(frame.camera, lambda camera, c2w, guide: fix.keyframe, self.options.tracker, self.motion)
         tracker.start(frame.capture_usec, frame.image, fix.c2w, fix.exposure)
         self._tracker, self._fix, self._fresh_fix = tracker, fix, True
+
+    def _carried_anchor(self, t_us: int) -> np.ndarray | None:
+        """The last verified pose of a dropped track carried to ``t_us`` by the autopilot's delta
+        odometry, when it is at most ``anchor_max_age_s`` old and the samples cover the gap."""
+        if self._anchor is None:
+            return None
+        t_anchor, c2w = self._anchor
+        if t_us - t_anchor > self.options.anchor_max_age_s * 1e6:
+            self._anchor = None
+            return None
+        self._feed.drain(self.motion)
+        return self.motion.carry(t_anchor, c2w, t_us)
 
     def _gravity(self, t_us: int):
         """The tilt prior at ``t_us`` from the autopilot samples that have arrived by now."""
@@ -295,6 +320,7 @@ class PipelineLocaliser:
         if not out.ok:
             return self._tracking_failed("catch_up", out.failures)
         self._fresh_fix = False
+        self._verified = True
         self._failures = 0
         self._count("caught_up")
         timing = {"keyframe": 1e3 * (t1 - t0), "relocate": 1e3 * out.timings_s["align"], "total": 1e3 * (time.perf_counter() - t0)}
@@ -322,6 +348,7 @@ class PipelineLocaliser:
         if not out.ok:
             return self._tracking_failed("tracking", out.failures)
         self._failures = 0
+        self._verified = True
         self._count("tracked")
         timing = {**{k: 1e3 * v for k, v in out.timings_s.items()}, "total": 1e3 * (time.perf_counter() - t0)}
         return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)

@@ -25,6 +25,8 @@ Every key, its default and its unit (see also ``deploy/latitude-edge.toml`` and 
 - ``keyframe_samples`` (``[]``): ``[coarse, fine]`` samples per keyframe ray; empty = those of
   the refinement. ``keyframe_chunk_rays`` (256): rays per render call between cancellation checks.
 - ``use_autopilot`` (true): feed the autopilot's ATTITUDE / LOCAL_POSITION_NED into the motion model.
+- ``anchor_max_age_s`` (120.0): how long after a track was dropped its last verified pose, carried
+  by the autopilot's delta odometry, is the next global fix's start instead of the regressor.
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ class PipelineOptions:
     keyframe_samples: tuple[int, int] | None = None
     keyframe_chunk_rays: int = 256
     use_autopilot: bool = True
+    anchor_max_age_s: float = 120.0
 
 
 _SCALARS = {  # key -> (kind, check, expectation)
@@ -72,6 +75,7 @@ _SCALARS = {  # key -> (kind, check, expectation)
     "failures_before_relocalise": (int, lambda v: v >= 1, "an integer >= 1"),
     "keyframe_chunk_rays": (int, lambda v: v >= 1, "an integer >= 1"),
     "use_autopilot": (bool, lambda v: True, "true or false"),
+    "anchor_max_age_s": (float, lambda v: math.isfinite(v) and v >= 0, "a non-negative number of seconds"),
 }
 #: Every key of the table (nested tables included by name).
 OPTION_KEYS = {"map", "regressor", "refine_preset", "refine", "tracker", "keyframe_appearance", "keyframe_samples", *_SCALARS}

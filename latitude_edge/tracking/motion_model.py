@@ -269,15 +269,33 @@ class MotionModel:
             rot = _exp(s * _log(r2 @ pose1[:, :3].T)) @ r2
             trans = p2 + s * (p2 - pose1[:, 3])
             rot_src = trans_src = SOURCE_VELOCITY
+        rot_ap, trans_ap = self._increments(t2, pose2, t)
+        if rot_ap is not None:
+            rot, rot_src = rot_ap, SOURCE_ATTITUDE
+        if trans_ap is not None:
+            trans, trans_src = trans_ap, SOURCE_POSITION
+        return Prediction(t, np.concatenate([rot, trans[:, None]], 1), rot_src, trans_src)
+
+    def carry(self, t_from: int, c2w: np.ndarray, t_to: int) -> np.ndarray | None:
+        """``c2w`` (3, 4) metric DRB at ``t_from`` carried to ``t_to`` by the autopilot's attitude
+        and position increments alone (e.g. the last tracked pose to a relocalisation's frame),
+        or ``None`` when the samples do not cover both times."""
+        pose = np.asarray(c2w, dtype=np.float64)
+        rot, trans = self._increments(_check_time(t_from, "carry t_from"), pose, _check_time(t_to, "carry t_to"))
+        return None if rot is None or trans is None else np.concatenate([rot, trans[:, None]], 1)
+
+    def _increments(self, t2: int, pose2: np.ndarray, t: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The rotation and camera position at ``t`` from ``pose2`` at ``t2`` and the autopilot's
+        increments between them (see the module docstring); ``None`` for a kind not covered."""
+        r2, p2 = pose2[:, :3], pose2[:, 3]
+        rot = trans = None
         att_then = self._attitude.at(t2, self.tolerance_us, self.extrapolate_us)
         att_now = self._attitude.at(t, self.tolerance_us, self.extrapolate_us)
         if att_then is not None and att_now is not None:
             c = self.r_body_camera
             rot = r2 @ c.T @ att_then.T @ att_now @ c
-            rot_src = SOURCE_ATTITUDE
         pos_then = self._position.at(t2, self.tolerance_us, self.extrapolate_us)
         pos_now = self._position.at(t, self.tolerance_us, self.extrapolate_us)
         if pos_then is not None and pos_now is not None:
             trans = p2 + self.r_ned_drb.T @ self._heading_correction(t2, r2) @ (pos_now - pos_then)
-            trans_src = SOURCE_POSITION
-        return Prediction(t, np.concatenate([rot, trans[:, None]], 1), rot_src, trans_src)
+        return rot, trans
