@@ -8,6 +8,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -47,6 +48,25 @@ def _options(scene, **changes):
 def test_bad_options_name_the_key(scene, tmp_path, changes, message):
     with pytest.raises(ValueError, match=message):
         parse_options(_options(scene, **changes), tmp_path)
+
+
+def test_launch_point_is_validated_and_becomes_the_first_prior(scene, tmp_path):
+    from latitude_edge.frames import GeoReference
+    from latitude_edge.pipeline.factory import LaunchPrior
+
+    opts = parse_options(_options(scene, launch={"position_ned_m": [10.0, -20.0, -60.0], "yaw_deg": 90.0}), tmp_path)
+    assert opts.launch == ((10.0, -20.0, -60.0), 90.0)
+    for bad, message in (({"position_ned_m": [1.0, 2.0]}, "exactly position_ned_m"),
+                         ({"position_ned_m": [1.0, 2.0], "yaw_deg": 0.0}, "position_ned_m: expected"),
+                         ({"position_ned_m": [1.0, 2.0, 3.0], "yaw_deg": "north"}, "yaw_deg: expected")):
+        with pytest.raises(ValueError, match=rf"\[localiser.options\] launch.*{message}"):
+            parse_options(_options(scene, launch=bad), tmp_path)
+    nadir = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    geo = GeoReference(47.0, 8.0, 400.0)
+    c2w = LaunchPrior(opts.launch, geo, nadir, np.zeros(3)).predict(np.zeros((4, 4, 3), np.uint8)).c2w_metric
+    np.testing.assert_allclose(geo.r_ned_drb @ c2w[:, 3], [10.0, -20.0, -60.0], atol=1e-12)
+    body_x = geo.r_ned_drb @ c2w[:, :3] @ nadir.T[:, 0]  # the nose, in NED
+    np.testing.assert_allclose(body_x, [0.0, 1.0, 0.0], atol=1e-12)  # heading 90 degrees: east
 
 
 def test_defaults_and_overrides(scene, tmp_path):

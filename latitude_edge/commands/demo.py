@@ -5,8 +5,8 @@ One process runs the world (:mod:`latitude_edge.sim.world`: vehicle, camera publ
 separate process on the demo assets, connected to the world's own loopback Zenoh endpoint
 (multicast scouting off) and sending MAVLink to the emulator (or to ``--mavlink`` with
 ``--autopilot external``). A status line shows state, VPE rate, latency and the current
-error; at the end a table is printed and ``report.json``, ``report.md``, ``path.png`` and
-``daemon.log`` are written to ``--report``.
+error; at the end a table is printed and ``report.json``, ``report.md``, ``path.png``,
+``daemon.log`` and ``daemon.toml`` (the config the daemon ran on) are written to ``--report``.
 
 Demo assets (``--assets``, default ``latitude_edge/assets/demo/``): ``manifest`` (marks a
 complete set and lists every file with its SHA-256, :mod:`latitude_edge.sim.demo_assets`;
@@ -21,23 +21,32 @@ LOCAL_POSITION_NED before the first vision pose: the daemon carries its slow fir
 there before anything is sent. The camera runs at 15 Hz by default: at 10 Hz a single frame
 the daemon cannot use leaves a 200 ms hole, the longest gap an autopilot accepts (rule 9).
 
+The first global fix starts from the flight's launch point (``[localiser.options.launch]``,
+written into the flight's ``daemon.toml`` in ``--report``: the mission's first waypoint and
+heading, known to ``LAUNCH_ERROR_M`` / ``LAUNCH_ERROR_DEG`` as a surveyed pad is), not from the
+demo regressor: that one is no better than a constant pose (112 m mean error on the test
+flight, docs/results/demo-regressor), and a TDLF refinement converges from a few metres, not
+a hundred. ``--prior regressor`` flies the LATITUDE way (regressor prior) instead.
+
 The world process uses one torch thread (rendering), leaving the other core to the daemon.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 from typing import TextIO
 
 from ..cli_common import UserError
 from ..sim.demo_assets import CONFIG as ASSETS_CONFIG
 from ..sim.demo_assets import MARKER as ASSETS_MARKER
-from ..sim.demo_assets import AssetsError, asset_files, check_manifest, write_manifest
+from ..sim.demo_assets import AssetsError, asset_files, check_manifest, run_config, write_manifest
 
 HELP = "Fly the simulated city: camera publisher + autopilot emulator + `latitude-edge serve`; report and plot."
 
@@ -48,6 +57,9 @@ JITTER_BUDGET_MS = 190.0
 #: The checker's ground-truth tolerance (rule 12) for the pose stream.
 TRUTH_TOLERANCE_M = 5.0
 TRUTH_TOLERANCE_DEG = 5.0
+#: How far the launch point given to the daemon is from the truth (a surveyed pad, a compass heading).
+LAUNCH_ERROR_M = (2.0, -2.5, 1.0)
+LAUNCH_ERROR_DEG = 3.0
 _STOP_TIMEOUT_S = 15.0
 _QUIET_PERIOD_S = 10.0
 
@@ -66,6 +78,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="render at S x the camera resolution and resize (default: the largest of 1, 0.75, 0.5, 0.35, 0.25 "
                              "that renders within 60%% of a frame period here)")
     parser.add_argument("--startup-timeout", type=float, default=300.0, metavar="S", help="how long the daemon may take to come up")
+    parser.add_argument("--prior", choices=("launch", "regressor"), default="launch",
+                        help="the first fix's prior: the launch point (default) or the regressor")
     parser.add_argument("--write-manifest", action="store_true",
                         help="hash the assets (the config, its map pack and regressor) into --assets/manifest and exit")
 
@@ -77,6 +91,13 @@ def _config(assets: Path):
         return load_config(assets / ASSETS_CONFIG)
     except ConfigError as e:
         raise UserError(str(e)) from None
+
+
+def _launch(trajectory) -> tuple[tuple[float, float, float], float]:
+    """The launch point given to the daemon: the vehicle at t = 0, off by ``LAUNCH_ERROR_*``."""
+    start = trajectory.state(0)
+    position = tuple(float(p + e) for p, e in zip(start.position_ned_m, LAUNCH_ERROR_M))
+    return position, math.degrees(start.yaw_rad) + LAUNCH_ERROR_DEG
 
 
 def load_assets(assets: Path):
@@ -187,13 +208,16 @@ def run(args: argparse.Namespace) -> int:
     report_dir = args.report.resolve()
     report_dir.mkdir(parents=True, exist_ok=True)
     log_path = report_dir / "daemon.log"
-    print(f"demo: mission {args.mission} ({duration:.0f} s), autopilot {args.autopilot}, assets {assets}", file=sys.stderr)
+    daemon_cfg = run_config(assets, tomllib.loads((assets / ASSETS_CONFIG).read_text()), report_dir / "daemon.toml",
+                            _launch(trajectory) if args.prior == "launch" else None)
+    print(f"demo: mission {args.mission} ({duration:.0f} s), autopilot {args.autopilot}, assets {assets}, first-fix prior {args.prior}",
+          file=sys.stderr)
     with World(cfg, trajectory, CameraOptions(args.camera_rate, args.render_scale), emulator) as world:
         pub = world.publisher
         print(f"demo: camera {pub.camera.width}x{pub.camera.height} at {pub.rate_hz:g} Hz, rendered at scale {pub.render_scale:g} "
               f"({world.render_ms:.0f} ms per frame here)", file=sys.stderr)
         mavlink = world.mavlink_connection if emulator is not None else args.mavlink
-        cmd = _serve_command(assets / ASSETS_CONFIG, world.zenoh_endpoint, f"tcp/127.0.0.1:{free_port()}", mavlink)
+        cmd = _serve_command(daemon_cfg, world.zenoh_endpoint, f"tcp/127.0.0.1:{free_port()}", mavlink)
         with log_path.open("w") as log:
             proc = subprocess.Popen(cmd, cwd=assets, stdout=log, stderr=subprocess.STDOUT)
         try:

@@ -11,7 +11,8 @@ from ..config import DaemonConfig
 from ..daemon.eventlog import EventLog
 from ..frames import GeoReference
 from ..maps.tile_pack import TileStore
-from ..prior import PosePrior
+from ..geometry import euler321_to_matrix
+from ..prior import PosePrior, PriorEstimate
 from ..tracking import MotionModel
 from .localiser import PipelineLocaliser
 from .map_view import MapView
@@ -40,6 +41,23 @@ def _check_appearance(options: PipelineOptions, store: TileStore) -> None:
                              f"got index {options.keyframe_appearance}")
 
 
+class LaunchPrior:
+    """The launch point as a pose prior (``[localiser.options.launch]``): the camera of a level
+    vehicle at ``position_ned_m`` with heading ``yaw_deg``, through ``[mount]``; metric DRB."""
+
+    def __init__(self, launch: tuple[tuple[float, float, float], float], geo: GeoReference, r_body_camera: np.ndarray,
+                 t_body_camera_m: np.ndarray) -> None:
+        position, yaw_deg = launch
+        r_ned_body = euler321_to_matrix(torch.tensor([0.0, 0.0, np.radians(yaw_deg)], dtype=torch.float64)).numpy()
+        r = geo.r_ned_drb.T @ r_ned_body @ r_body_camera
+        t = geo.r_ned_drb.T @ (np.asarray(position, dtype=np.float64) + r_ned_body @ t_body_camera_m)
+        self._c2w = np.concatenate([r, t[:, None]], 1)
+
+    def predict(self, rgb: np.ndarray) -> PriorEstimate:
+        """The launch pose, whatever the image (``quaternion_wxyz`` unused by the pipeline: identity)."""
+        return PriorEstimate(self._c2w[:, 3].copy(), np.array([1.0, 0.0, 0.0, 0.0]), self._c2w.copy())
+
+
 def build_localiser(cfg: DaemonConfig) -> PipelineLocaliser:
     """Validate ``[localiser.options]``, open the tile pack and the regressor, set the torch
     thread count (process-wide) and build the pipeline. Raises ``ValueError`` naming the config
@@ -55,5 +73,9 @@ def build_localiser(cfg: DaemonConfig) -> PipelineLocaliser:
     torch.set_num_threads(options.torch_threads)
     refine = options.refine
     view = MapView(store, options.max_footprint_m, options.keyframe_samples or (refine.coarse_samples, refine.fine_samples))
-    motion = MotionModel(cfg.geo_reference.to_geo_reference().r_ned_drb, np.asarray(cfg.mount.r_body_camera, dtype=np.float64))
-    return PipelineLocaliser(options, view, prior, cfg.gate, motion, EventLog(rate_limit_s=cfg.daemon.log_rate_limit_s))
+    geo = cfg.geo_reference.to_geo_reference()
+    r_body_camera = np.asarray(cfg.mount.r_body_camera, dtype=np.float64)
+    motion = MotionModel(geo.r_ned_drb, r_body_camera)
+    launch = None if options.launch is None else LaunchPrior(options.launch, geo, r_body_camera,
+                                                             np.asarray(cfg.mount.t_body_camera_m, dtype=np.float64))
+    return PipelineLocaliser(options, view, prior, cfg.gate, motion, EventLog(rate_limit_s=cfg.daemon.log_rate_limit_s), launch)

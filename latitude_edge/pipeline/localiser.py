@@ -8,7 +8,9 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   its last verified pose carried to the frame by the autopilot's delta odometry replaces the
   regressor as the refinement's start (``prior_c2w``, counter ``fix_from_odometry``) for
   ``anchor_max_age_s``: it is metres off where a regressor is tens, and on a blurry map a
-  refinement started at the wrong place can settle there with residuals that pass every gate. A fix that fails its own checks or the daemon's gate
+  refinement started at the wrong place can settle there with residuals that pass every gate.
+  With a launch point configured (``launch``), it is the start of the first fix instead of the
+  regressor (counter ``fix_from_launch``), until a fix was made. A fix that fails its own checks or the daemon's gate
   (:func:`latitude_edge.daemon.quality.check` without the motion check, so the track never
   starts from a fix the daemon would refuse) gives ``None``; otherwise the tracker starts at
   it and the result is ``FixKind.GLOBAL`` with ``prior_c2w`` = the regressor's pose. A fix
@@ -109,10 +111,11 @@ class PipelineLocaliser:
     """
 
     def __init__(self, options: PipelineOptions, view: MapView, prior: PriorSource, gate: GateSection,
-                 motion: MotionModel, events: EventLog | None = None) -> None:
+                 motion: MotionModel, events: EventLog | None = None, launch: PriorSource | None = None) -> None:
         if options.tracker.renew_inline:
             raise ValueError("tracker.renew_inline: expected false (keyframes are renewed on the worker thread)")
         self.options, self.view, self.prior, self.gate, self.motion = options, view, prior, gate, motion
+        self._launch = launch  # the first fix's prior, until a fix was made
         self._events = events or EventLog()
         self._feed = AutopilotFeed()
         self._worker = KeyframeWorker(options.torch_threads)
@@ -243,10 +246,13 @@ class PipelineLocaliser:
         try:
             poll()
             prior_c2w = self._carried_anchor(frame.capture_usec)
-            if prior_c2w is None:
-                prior_c2w = self.prior.predict(frame.image).c2w_metric
-            else:
+            if prior_c2w is not None:
                 self._count("fix_from_odometry")
+            elif self._launch is not None:
+                prior_c2w = self._launch.predict(frame.image).c2w_metric
+                self._count("fix_from_launch")
+            else:
+                prior_c2w = self.prior.predict(frame.image).c2w_metric
             t1 = time.perf_counter()
             poll()
             image = prepare_image(frame.image, camera.height, camera.width)
@@ -265,6 +271,7 @@ class PipelineLocaliser:
             self._fail("fix_gate_" + verdict.reason, verdict.detail)
             return None
         self._start_track(frame, fix)
+        self._launch = None  # the vehicle has left the launch point
         self._count("global_fixes")
         return result
 

@@ -27,6 +27,11 @@ Every key, its default and its unit (see also ``deploy/latitude-edge.toml`` and 
 - ``use_autopilot`` (true): feed the autopilot's ATTITUDE / LOCAL_POSITION_NED into the motion model.
 - ``anchor_max_age_s`` (120.0): how long after a track was dropped its last verified pose, carried
   by the autopilot's delta odometry, is the next global fix's start instead of the regressor.
+- ``[localiser.options.launch]`` (absent): where the vehicle starts, ``position_ned_m`` (north,
+  east, down metres in the local NED frame at the map origin) and ``yaw_deg`` (heading, level
+  attitude): the start of the process's first global fix instead of the regressor (a launch
+  pad's surveyed position, as GPS-denied operations start from). Once a fix was made it is
+  never used again.
 """
 
 from __future__ import annotations
@@ -64,6 +69,7 @@ class PipelineOptions:
     keyframe_chunk_rays: int = 256
     use_autopilot: bool = True
     anchor_max_age_s: float = 120.0
+    launch: tuple[tuple[float, float, float], float] | None = None
 
 
 _SCALARS = {  # key -> (kind, check, expectation)
@@ -78,7 +84,8 @@ _SCALARS = {  # key -> (kind, check, expectation)
     "anchor_max_age_s": (float, lambda v: math.isfinite(v) and v >= 0, "a non-negative number of seconds"),
 }
 #: Every key of the table (nested tables included by name).
-OPTION_KEYS = {"map", "regressor", "refine_preset", "refine", "tracker", "keyframe_appearance", "keyframe_samples", *_SCALARS}
+OPTION_KEYS = {"map", "regressor", "refine_preset", "refine", "tracker", "keyframe_appearance", "keyframe_samples", "launch",
+               *_SCALARS}
 
 
 def _scalar(key: str, value: Any) -> Any:
@@ -162,6 +169,21 @@ def _samples(value: Any) -> tuple[int, int] | None:
     return int(value[0]), int(value[1])
 
 
+def _launch(table: Any) -> tuple[tuple[float, float, float], float] | None:
+    where = f"{WHERE} launch"
+    if table is None:
+        return None
+    if not isinstance(table, dict) or set(table) != {"position_ned_m", "yaw_deg"}:
+        raise ValueError(f"{where}: expected a table with exactly position_ned_m = [north, east, down] and yaw_deg, got {table!r}")
+    pos, yaw = table["position_ned_m"], table["yaw_deg"]
+    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)  # noqa: E731
+    if not (isinstance(pos, list) and len(pos) == 3 and all(number(v) for v in pos)):
+        raise ValueError(f"{where}.position_ned_m: expected [north, east, down] finite metres, got {pos!r}")
+    if not number(yaw):
+        raise ValueError(f"{where}.yaw_deg: expected a finite heading in degrees, got {yaw!r}")
+    return (float(pos[0]), float(pos[1]), float(pos[2])), float(yaw)
+
+
 def parse_options(table: dict[str, Any], base_dir: Path) -> PipelineOptions:
     """Validate the ``[localiser.options]`` table; relative paths resolve from ``base_dir``.
 
@@ -182,5 +204,6 @@ def parse_options(table: dict[str, Any], base_dir: Path) -> PipelineOptions:
         tracker=_tracker(table.get("tracker", {})),
         keyframe_appearance=_appearance(table.get("keyframe_appearance", APPEARANCE_REFINED)),
         keyframe_samples=_samples(table.get("keyframe_samples", [])),
+        launch=_launch(table.get("launch")),
         **scalars,
     )

@@ -11,12 +11,19 @@ paths relative to the directory. The ``manifest`` file marks the set as complete
 Paths are relative POSIX paths inside the directory, sorted. :func:`write_manifest` writes it
 for :func:`asset_files`; :func:`check_manifest` verifies every listed file (the demo refuses a
 set whose files are missing or were replaced, naming the file).
+
+:func:`run_config` writes the config one flight's daemon runs on: the assets' config with the
+map and regressor paths made absolute and, optionally, the launch point of the flight
+(``[localiser.options.launch]``).
 """
 
 from __future__ import annotations
 
+import json
+import math
 import os
 from pathlib import Path
+from typing import Any
 
 from ..maps.files import MapFileError, read_versioned_json, sha256_hex, write_json
 
@@ -78,3 +85,42 @@ def check_manifest(assets: Path) -> list[str]:
             raise AssetsError(f"{file}: SHA-256 {actual} differs from {expected} in {path} (the file was replaced: "
                               f"rebuild the assets or rewrite the manifest with `latitude-edge demo --write-manifest`)")
     return sorted(files)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string: JSON's escapes are TOML's
+    if isinstance(v, (int, float)):
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"TOML: cannot write the non-finite number {v!r}")
+        return repr(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ValueError(f"TOML: cannot write a {type(v).__name__}")
+
+
+def _toml_lines(table: dict[str, Any], prefix: tuple[str, ...] = ()) -> list[str]:
+    lines = [f"{k} = {_toml_value(v)}" for k, v in table.items() if not isinstance(v, dict)]
+    for k, v in table.items():
+        if isinstance(v, dict):
+            lines += ["", "[" + ".".join((*prefix, k)) + "]", *_toml_lines(v, (*prefix, k))]
+    return lines
+
+
+def run_config(assets: Path, config: dict[str, Any], out: Path,
+               launch: tuple[tuple[float, float, float], float] | None) -> Path:
+    """Write ``out``: the parsed assets config ``config`` with ``[localiser.options]`` ``map`` and
+    ``regressor`` resolved against ``assets`` and, when given, ``launch`` (``(north, east, down)``
+    metres, heading degrees) as ``[localiser.options.launch]``. Returns ``out``."""
+    table = json.loads(json.dumps(config))  # a deep copy of plain TOML data
+    options = table.setdefault("localiser", {}).setdefault("options", {})
+    for key in ("map", "regressor"):
+        if isinstance(options.get(key), str):
+            options[key] = str((assets / options[key]).resolve())
+    if launch is not None:
+        options["launch"] = {"position_ned_m": [float(x) for x in launch[0]], "yaw_deg": float(launch[1])}
+    out.write_text("# Written by `latitude-edge demo` for one flight (the assets' config, absolute paths).\n"
+                   + "\n".join(_toml_lines(table)) + "\n")
+    return out

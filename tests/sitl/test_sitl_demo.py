@@ -119,3 +119,22 @@ def test_ci_flight_with_the_demo_assets(demo_assets: Path, tmp_path: Path) -> No
     assert s["vpe_position_error_m"]["p95"] < TRUTH_TOLERANCE_M and s["vpe_position_error_m"]["mean"] < 2.0
     assert s["vpe_yaw_error_deg"]["p95"] < 5.0
     assert s["ekf_position_error_m"]["p95"] < 3.0
+
+
+def test_run_config_makes_paths_absolute_and_adds_the_launch_point(tmp_path: Path) -> None:
+    import tomllib
+
+    from latitude_edge.config import config_from_dict
+    from latitude_edge.sim.demo_assets import run_config
+
+    source = (Path(__file__).resolve().parents[2] / "latitude_edge" / "assets" / "demo" / ASSETS_CONFIG).read_text()
+    table = tomllib.loads(source)
+    out = run_config(tmp_path / "assets", table, tmp_path / "daemon.toml", ((-95.0, -100.0, -70.0), 90.0))
+    written = tomllib.loads(out.read_text())
+    options = written["localiser"]["options"]
+    assert options["map"] == str((tmp_path / "assets" / "map").resolve()) and Path(options["regressor"]).is_absolute()
+    assert options["launch"] == {"position_ned_m": [-95.0, -100.0, -70.0], "yaw_deg": 90.0}
+    del options["launch"], options["map"], options["regressor"]
+    del table["localiser"]["options"]["map"], table["localiser"]["options"]["regressor"]
+    assert written == table  # nothing else changed
+    config_from_dict(written, str(out))  # a valid daemon config
