@@ -333,10 +333,10 @@ class PipelineLocaliser:
         timing = {"keyframe": 1e3 * (t1 - t0), "relocate": 1e3 * out.timings_s["align"], "total": 1e3 * (time.perf_counter() - t0)}
         return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
 
-    def _tracking_failed(self, reason: str, failures: tuple[str, ...]) -> None:
+    def _tracking_failed(self, reason: str, failures: tuple[str, ...], detail: str = "") -> None:
         """Count a failed frame (``failed_<reason>``); enough in a row drop the track. Returns ``None``."""
         self._failures += 1
-        self._fail(reason, "+".join(failures))
+        self._fail(reason, "+".join(failures) + detail)
         if self._failures >= self.options.failures_before_relocalise:
             self._drop(f"{self._failures} tracking failures in a row")
         return None
@@ -353,7 +353,9 @@ class PipelineLocaliser:
             self._renewal_requested_us = request.t_us
             self._worker.submit(self._generation, self._render_job(tracker.camera, ahead, request.guide))
         if not out.ok:
-            return self._tracking_failed("tracking", out.failures)
+            moved_m, turned_deg = pose_difference(out.candidate_c2w, out.prediction.c2w)
+            return self._tracking_failed("tracking", out.failures, f"; {moved_m:.2f} m / {turned_deg:.2f} deg from the prediction "
+                                         f"({out.prediction.translation}, {out.prediction.rotation}), RMS {out.alignment.rms:.3f}")
         self._failures = 0
         self._verified = True
         self._count("tracked")

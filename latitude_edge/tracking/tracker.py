@@ -39,7 +39,9 @@ around the prediction (horizontal offsets ``relocate_spacing_m`` apart within
 ``relocate_radius_m``: the odometry's error grows with the distance flown, the aligner's basin
 does not), keeps the best (passing the gate first, then the lowest RMS: a start may slide
 into a wrong, out-of-view-trimmed minimum) and gates it like a tracked frame, the prediction
-check widened by the search radius.
+check widened by the search radius. An accepted catch-up always asks for a keyframe at its
+pose: the one it aligned to was rendered at the prediction, metres off, and aligning later
+frames to a blurry-map keyframe rendered away from the truth biases them.
 
 After an accepted frame the keyframe is re-rendered at the new pose (the frame is the guide)
 when the pose left the keyframe by ``renew_translation_m`` / ``renew_rotation_deg``, the RMS
@@ -264,7 +266,7 @@ class Tracker:
             cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
             candidates.append((bool(self._gate(result, cov_cam, prediction, radius)), result.rms, len(candidates), result))
         best = min(candidates, key=lambda c: c[:3])[3]  # passing the gate first, then the lowest RMS
-        return self._accept(t_us, pyramid, prediction, best, radius, {"align": time.perf_counter() - t0})
+        return self._accept(t_us, pyramid, prediction, best, radius, {"align": time.perf_counter() - t0}, renew=True)
 
     def _search_offsets(self) -> list[np.ndarray]:
         """Start offsets (metric DRB metres) of :meth:`relocate`: the prediction first, then a
@@ -280,9 +282,10 @@ class Tracker:
         return [np.zeros(3)] + [g for g in grid if np.any(g != 0)]
 
     def _accept(self, t_us: int, pyramid: Pyramid, prediction: Prediction, result: AlignResult, search_m: float,
-                timings: dict[str, float]) -> TrackResult:
+                timings: dict[str, float], renew: bool = False) -> TrackResult:
         """Gate ``result`` for the frame at ``t_us`` (the prediction check widened by ``search_m``),
-        and on success take it as the new estimate and look after the keyframe."""
+        and on success take it as the new estimate and look after the keyframe (``renew``: ask
+        for a new one at the accepted pose whatever the renewal rules say)."""
         cfg = self.config
         t1 = time.perf_counter()
         cov_cam = cfg.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
@@ -294,7 +297,7 @@ class Tracker:
             self.exposure = result.exposure
             if self._baseline_rms is None:
                 self._baseline_rms = result.rms
-            if self.request is None and self._needs_renewal(result):
+            if self.request is None and (renew or self._needs_renewal(result)):
                 if cfg.renew_inline:
                     self.set_keyframe(self.source(self.camera, result.c2w, pyramid))
                     renewed = True
