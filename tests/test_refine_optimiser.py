@@ -168,7 +168,10 @@ def test_appearance_warm_up_fits_the_vector_before_the_pose_moves(scene):
     image = observation(base, appearance=1)  # lit like row 1, started from the mean (row 0's lighting)
     config = FAST.replace(steps=1, appearance_lr=0.05)
     cold = refine_pose(image, scene_camera(), START, base, config)
-    warm = refine_pose(image, scene_camera(), START, renderer, config.replace(appearance_warmup_steps=20))
+    seen = []
+    warm = refine_pose(image, scene_camera(), START, renderer, config.replace(appearance_warmup_steps=20),
+                       progress=lambda step, loss: seen.append(step))
+    assert seen == list(range(-20, 1))  # the warm-up reports progress too (the daemon's watchdog)
     warm_up = renderer.step_calls()[:20]
     assert len(renderer.step_calls()) == 21 and all(np.allclose(c["c2w"].numpy(), START) for c in warm_up)
     assert warm.initial_residual < 0.7 * cold.initial_residual, (warm.initial_residual, cold.initial_residual)

@@ -71,8 +71,10 @@ def field_flops_per_sample(config: FieldConfig, as_upstream: bool = False, share
 @dataclass(frozen=True)
 class RefinementCost:
     """Nominal cost of one refinement: ``flops_per_sample`` forward, ``samples_per_ray``,
-    ``rays_per_step``, ``steps``, ``passes`` (forward + backward, in forwards) and the
-    forward-only ``eval_samples`` (residual renders)."""
+    ``rays_per_step``, ``steps``, ``passes`` (forward + backward, in forwards), the last
+    ``precise_steps`` of them at ``precise_samples_per_ray``, and the forward-only samples of the
+    residual renders (``eval_samples``) and of the appearance warm-up (``warmup_samples``: its
+    backward reaches the appearance vector only, not the samples' positions, and is not counted)."""
 
     flops_per_sample: int
     samples_per_ray: int
@@ -80,16 +82,21 @@ class RefinementCost:
     steps: int
     passes: int
     eval_samples: int
+    precise_samples_per_ray: int = 0
+    precise_steps: int = 0
+    warmup_samples: int = 0
 
     @property
     def flops_per_step(self) -> float:
-        """FLOPs of one Adam step (render, backward)."""
+        """FLOPs of one Adam step (render, backward) before the precise phase."""
         return float(self.rays_per_step * self.samples_per_ray * self.flops_per_sample * self.passes)
 
     @property
     def flops_per_pose(self) -> float:
-        """FLOPs of the whole refinement: ``steps`` steps plus the residual renders."""
-        return self.steps * self.flops_per_step + float(self.eval_samples * self.flops_per_sample)
+        """FLOPs of the whole refinement: the steps of both phases, the warm-up and the residual renders."""
+        precise_step = float(self.rays_per_step * self.precise_samples_per_ray * self.flops_per_sample * self.passes)
+        return ((self.steps - self.precise_steps) * self.flops_per_step + self.precise_steps * precise_step
+                + float((self.eval_samples + self.warmup_samples) * self.flops_per_sample))
 
     def to_dict(self) -> dict:
         """JSON-ready form, with ``flops_per_step`` and ``flops_per_pose``."""
@@ -100,16 +107,22 @@ def refinement_cost(field: FieldConfig, config: RefineConfig, sampling: Sampling
                     passes: int = PASSES_FROZEN, as_upstream: bool = False) -> RefinementCost:
     """Cost of refining one pose with ``config`` through cells of architecture ``field``.
 
-    Samples per ray are the config's, else the map's ``sampling``; ``steps`` (default
+    Samples per ray are the config's, else the map's ``sampling`` (the map's from
+    ``config.precise_from_step`` on, and for the residual renders then); ``steps`` (default
     ``config.steps``, the budget; an early stop takes fewer). One cell per sample.
     """
     coarse = config.coarse_samples or sampling.coarse_samples
     fine = sampling.fine_samples if config.fine_samples is None else config.fine_samples
     samples = coarse + fine
+    steps = config.steps if steps is None else int(steps)
+    precise = config.precise_from_step is not None
+    precise_samples = sampling.coarse_samples + sampling.fine_samples if precise else 0
+    precise_steps = max(0, steps - config.precise_from_step) if precise else 0
     renders = 2 + (config.appearance_candidates if config.appearance == "best" else 0)
-    return RefinementCost(field_flops_per_sample(field, as_upstream), samples, config.rays_per_step,
-                          config.steps if steps is None else int(steps), passes,
-                          renders * (config.eval_rays or config.rays_per_step) * samples)
+    warmup = config.appearance_warmup_steps if config.appearance == "optimise" and field.appearance_dim > 0 else 0
+    return RefinementCost(field_flops_per_sample(field, as_upstream), samples, config.rays_per_step, steps, passes,
+                          renders * (config.eval_rays or config.rays_per_step) * (precise_samples if precise else samples),
+                          precise_samples, precise_steps, warmup * config.rays_per_step * samples)
 
 
 class FieldEvaluationCounter:

@@ -29,7 +29,8 @@ from .pixel_sampling import PixelSampler
 from .result import STOP_MAX_STEPS, RefineHistory, RefineResult
 from .stopping import ConvergenceMonitor
 
-#: ``progress(step, loss)`` is called after every step when given.
+#: ``progress(step, loss)`` is called after every step when given; the appearance warm-up's steps
+#: come first, numbered ``-appearance_warmup_steps`` .. ``-1``.
 ProgressCallback = Callable[[int, float], None]
 
 
@@ -83,7 +84,7 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
         if appearance.trainable() and config.appearance_warmup_steps:
             xyz_bands, dir_bands = _band_counts(model, cells)
             _warm_up_appearance(renderer, camera, torch.as_tensor(c2w0), appearance, sampler, cells, config,
-                                schedule.weights(xyz_bands, 0), schedule.weights(dir_bands, 0))
+                                schedule.weights(xyz_bands, 0), schedule.weights(dir_bands, 0), progress)
         initial_residual = residual(c2w0, appearance)
         pose = make_parametrisation(config.parametrisation, c2w0, config.translation_unit_m or scale)
         groups = [{"params": pose.parameters(), "lr": config.lr}]
@@ -143,11 +144,11 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
 
 def _warm_up_appearance(renderer: MapRenderer, camera: PinholeCamera, c2w: torch.Tensor, appearance: Appearance,
                         sampler: PixelSampler, cells: list[int], config: RefineConfig, xyz_w: torch.Tensor,
-                        dir_w: torch.Tensor) -> None:
+                        dir_w: torch.Tensor, progress: ProgressCallback | None) -> None:
     """Fit the trainable appearance vector alone at the fixed pose ``c2w`` (metric (3, 4)) for
     ``config.appearance_warmup_steps`` Adam steps of ``config.rays_per_step`` pixels."""
     optimiser = torch.optim.Adam(appearance.trainable(), lr=config.appearance_lr)
-    for _ in range(config.appearance_warmup_steps):
+    for k in range(config.appearance_warmup_steps):
         uv, observed = sampler.sample(config.rays_per_step)
         rgb, _ = renderer.render_pixels(camera, c2w, uv, appearance.tensor(), xyz_band_weights=xyz_w,
                                         dir_band_weights=dir_w, cells=cells)
@@ -155,6 +156,8 @@ def _warm_up_appearance(renderer: MapRenderer, camera: PinholeCamera, c2w: torch
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
+        if progress is not None:
+            progress(k - config.appearance_warmup_steps, loss.item())
 
 
 def _check_inputs(image: np.ndarray, camera: PinholeCamera, c2w: np.ndarray) -> None:
