@@ -130,10 +130,15 @@ class GravityPrior:
             if v.shape != (3,) or not np.isfinite(v).all() or abs(np.linalg.norm(v) - 1.0) > 1e-6:
                 raise ValueError(f"gravity prior {name}: expected a unit 3-vector, got {getattr(self, name)!r}")
             object.__setattr__(self, name, v)
-        for name in ("sigma_rad", "residual_inflation"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"gravity prior {name}: expected a positive number, got {v!r}")
+        _check_prior_weights(self, "gravity prior")
+
+
+def _check_prior_weights(prior: object, what: str) -> None:
+    """``prior.sigma_rad`` and ``prior.residual_inflation`` are positive finite numbers."""
+    for name in ("sigma_rad", "residual_inflation"):
+        v = getattr(prior, name)
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+            raise ValueError(f"{what} {name}: expected a positive number, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -150,10 +155,7 @@ class RotationPrior:
         if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6):
             raise ValueError(f"rotation prior c2w_rotation: expected a 3 x 3 rotation, got {self.c2w_rotation!r}")
         object.__setattr__(self, "c2w_rotation", r)
-        for name in ("sigma_rad", "residual_inflation"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"rotation prior {name}: expected a positive number, got {v!r}")
+        _check_prior_weights(self, "rotation prior")
 
 
 @dataclass(frozen=True)
