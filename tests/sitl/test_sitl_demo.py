@@ -137,8 +137,8 @@ def _ci_assets(demo_assets: Path, root: Path) -> Path:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="issue 8 open: on the 18 dB demo map tracks drop after 3-20 s and the mean VPE "
-                   "error is 0.5-1.5 m; the last two runs of this flight failed (34 poses sent; poses > 5 m off, rule 12)")
+@pytest.mark.xfail(strict=False, reason="issue 8 open: on the 18 dB demo map tracks drop after 3-20 s; this flight passed "
+                   "on a quiet machine (clean-clone CI) but failed twice under load (34 poses sent; poses > 5 m off, rule 12)")
 def test_ci_flight_with_the_demo_assets(demo_assets: Path, tmp_path: Path) -> None:
     out = tmp_path / "ci"
     run = _demo("--assets", str(_ci_assets(demo_assets, tmp_path)), *CI_FLIGHT, "--report", str(out), timeout_s=175)
