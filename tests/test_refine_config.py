@@ -28,10 +28,12 @@ def test_overrides_and_round_trip():
 def test_with_steps_caps_the_step_dependent_settings():
     edge = preset("edge", min_steps=30)
     short = edge.with_steps(4)
-    assert (short.steps, short.min_steps, short.band_update_every) == (4, 4, 4)
-    assert short.replace(steps=edge.steps, min_steps=30, band_update_every=edge.band_update_every) == edge  # nothing else changed
+    assert (short.steps, short.min_steps, short.band_update_every, short.precise_from_step) == (4, 4, 4, 2)
+    assert short.replace(steps=edge.steps, min_steps=30, band_update_every=edge.band_update_every,
+                         precise_from_step=edge.precise_from_step) == edge  # nothing else changed
     long = edge.with_steps(1000)
-    assert (long.steps, long.min_steps, long.band_update_every) == (1000, 30, edge.band_update_every)
+    assert (long.steps, long.min_steps, long.band_update_every, long.precise_from_step) == (1000, 30, edge.band_update_every, 500)
+    assert preset("paper").with_steps(10).precise_from_step is None
     with pytest.raises(ValueError, match="refine.steps"):
         edge.with_steps(0)
 

@@ -8,19 +8,21 @@ Lengths are metres; ``None`` for a map-dependent length means "derived from the 
 
 Presets (:data:`PRESETS`): ``paper`` (LATITUDE as published: 500 steps x 2048 rays x 256+512
 samples, TDLF alpha0 = 40 % of L updated every 50 steps, translation in normalised units as
-upstream) and ``edge`` (300 steps x 256 rays x 32+32 samples, TDLF updated every 20 steps, lr
-decayed 0.8x per 60 steps, early stop on the pose alone after 200 steps: with 256 rays the loss
-is too noisy for the plateau rule, which stopped 4 m starts at ~1 m; from step 150 on, the map's
-own samples per ray: started at the truth on a test-flight image, 32+32 samples throughout
-drifted to 0.58 m / 0.40 deg, the map's 64+64 from step 200 to 0.19 m / 0.19 deg). The edge preset's translation unit is
-30 m, about half the survey altitude, so that one Adam step (lr 0.01: 0.3 m) shifts the image
-about as much as a rotation step (0.01 rad) does; in the normalised units of the demo map
-(pose_scale_factor 169 m: 1.7 m per step) the first steps overshot and 4 m starts ended 25-36 m
-away. It also fits the query's appearance vector alone for 30 steps first
-(``appearance_warmup_steps``): test-flight lighting is outside the survey's, and without the
-warm-up the pose absorbed the colour error. On the shared two-core development machine one
-edge step through a 4x128 cell took 0.12-0.35 s with one torch thread (load-dependent), so
-about 40-100 s per refinement.
+upstream) and ``edge`` (300 steps x 256 rays, TDLF updated every 20 steps, lr decayed 0.8x per 60
+steps). Why the edge preset differs, as measured on the demo map and test flight:
+
+- translation in 30 m units (about half the survey altitude), so that an Adam step (lr 0.01:
+  0.3 m) shifts the image about as much as a rotation step (0.01 rad); in normalised units
+  (169 m, 1.7 m per step) 4 m starts ended 25-36 m away;
+- 30 appearance warm-up steps: the test-flight lighting is outside the survey's, and without
+  them the pose absorbed the colour error;
+- 32+32 samples per ray until step 150, the map's own after: started at the truth, 32+32
+  throughout drifted to 0.58 m / 0.40 deg, the map's 64+64 from step 200 to 0.19 m / 0.19 deg;
+- early stop on the pose alone, after 200 steps: with 256 rays the loss is too noisy for the
+  plateau rule, which stopped 4 m starts at ~1 m.
+
+On the shared two-core development machine one edge step through a 4x128 cell took 0.12-0.35 s
+with one torch thread (load-dependent): 40-100 s per refinement.
 """
 
 from __future__ import annotations
@@ -156,9 +158,11 @@ class RefineConfig:
 
     def with_steps(self, steps: int) -> "RefineConfig":
         """A copy with a budget of ``steps`` Adam steps; ``min_steps`` and ``band_update_every``
-        are capped at it, so a short budget stays valid (the TDLF schedule still updates)."""
+        are capped at it, so a short budget stays valid (the TDLF schedule still updates), and
+        ``precise_from_step`` keeps its share of the budget."""
+        precise = None if self.precise_from_step is None else round(self.precise_from_step * steps / self.steps)
         return self.replace(steps=steps, min_steps=min(self.min_steps, steps),
-                            band_update_every=min(self.band_update_every, steps))
+                            band_update_every=min(self.band_update_every, steps), precise_from_step=precise)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""

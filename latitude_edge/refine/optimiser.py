@@ -48,10 +48,10 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
     _check_inputs(image, camera, c2w_init)
     # From ``precise_from_step`` on (and for the reported residuals) the map's own samples per
     # ray: the edge preset's 32+32 biased the converged pose by ~0.6 m on the demo map.
-    precise = renderer
-    renderer = _with_samples(renderer, config)
-    if config.precise_from_step is None:
-        precise = renderer
+    base = _with_samples(renderer, config)
+    precise = renderer if config.precise_from_step is not None else base
+    precise_from = config.precise_from_step if config.precise_from_step is not None else config.steps
+    renderer = base
     scale = renderer.normalisation.pose_scale_factor
     radius = config.cell_radius_m if config.cell_radius_m is not None else 0.5 * scale
     generator = torch.Generator().manual_seed(config.seed)
@@ -103,18 +103,12 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
             xyz_bands, dir_bands = _band_counts(model, cells)
             xyz_w = schedule.weights(xyz_bands, step)
             dir_w = schedule.weights(dir_bands, step)
-            uv, observed = sampler.sample(config.rays_per_step)
-            phase = precise if config.precise_from_step is not None and step >= config.precise_from_step else renderer
-            rgb, _ = phase.render_pixels(camera, pose.c2w(), uv, appearance.tensor(),
-                                            xyz_band_weights=xyz_w, dir_band_weights=dir_w, cells=cells)
-            loss = torch.mean((rgb - observed) ** 2)
-            optimiser.zero_grad(set_to_none=True)
-            loss.backward()
-            optimiser.step()
+            loss = _adam_step(optimiser, precise if step >= precise_from else renderer, camera, pose.c2w(),
+                              appearance, sampler, cells, config.rays_per_step, xyz_w, dir_w)
             steps_done = step + 1
 
             c2w_now = pose.c2w_final()
-            history.losses.append(loss.item())
+            history.losses.append(loss)
             history.xyz_bands_on.append(float(xyz_w.sum()))
             history.dir_bands_on.append(float(dir_w.sum()))
             history.learning_rates.append(config.lr * decay)
@@ -123,7 +117,7 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
                 history.pose_steps.append(step)
                 history.poses.append(c2w_now)
             if progress is not None:
-                progress(step, history.losses[-1])
+                progress(step, loss)
             if config.convergence and bool(xyz_w.min() >= 1 and dir_w.min() >= 1):
                 reason = monitor.update(c2w_now, history.losses[-1])
                 if reason is not None and steps_done >= config.min_steps:
@@ -142,6 +136,22 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
                         notes=notes, history=history)
 
 
+def _adam_step(optimiser: torch.optim.Optimizer, renderer: MapRenderer, camera: PinholeCamera, c2w: torch.Tensor,
+               appearance: Appearance, sampler: PixelSampler, cells: list[int], rays: int, xyz_w: torch.Tensor,
+               dir_w: torch.Tensor) -> float:
+    """One Adam step of ``optimiser`` on the photometric MSE (eq. 5) of ``rays`` sampled pixels
+    rendered at metric ``c2w`` (3, 4) (differentiable or fixed) with band weights ``xyz_w`` /
+    ``dir_w``; returns the loss."""
+    uv, observed = sampler.sample(rays)
+    rgb, _ = renderer.render_pixels(camera, c2w, uv, appearance.tensor(), xyz_band_weights=xyz_w,
+                                    dir_band_weights=dir_w, cells=cells)
+    loss = torch.mean((rgb - observed) ** 2)
+    optimiser.zero_grad(set_to_none=True)
+    loss.backward()
+    optimiser.step()
+    return loss.item()
+
+
 def _warm_up_appearance(renderer: MapRenderer, camera: PinholeCamera, c2w: torch.Tensor, appearance: Appearance,
                         sampler: PixelSampler, cells: list[int], config: RefineConfig, xyz_w: torch.Tensor,
                         dir_w: torch.Tensor, progress: ProgressCallback | None) -> None:
@@ -149,15 +159,10 @@ def _warm_up_appearance(renderer: MapRenderer, camera: PinholeCamera, c2w: torch
     ``config.appearance_warmup_steps`` Adam steps of ``config.rays_per_step`` pixels."""
     optimiser = torch.optim.Adam(appearance.trainable(), lr=config.appearance_lr)
     for k in range(config.appearance_warmup_steps):
-        uv, observed = sampler.sample(config.rays_per_step)
-        rgb, _ = renderer.render_pixels(camera, c2w, uv, appearance.tensor(), xyz_band_weights=xyz_w,
-                                        dir_band_weights=dir_w, cells=cells)
-        loss = torch.mean((rgb - observed) ** 2)
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        optimiser.step()
+        loss = _adam_step(optimiser, renderer, camera, c2w, appearance, sampler, cells, config.rays_per_step,
+                          xyz_w, dir_w)
         if progress is not None:
-            progress(k - config.appearance_warmup_steps, loss.item())
+            progress(k - config.appearance_warmup_steps, loss)
 
 
 def _check_inputs(image: np.ndarray, camera: PinholeCamera, c2w: np.ndarray) -> None:
