@@ -101,6 +101,12 @@ def _toml_value(v: Any) -> str:
     raise ValueError(f"TOML: cannot write a {type(v).__name__}")
 
 
+def toml_text(table: dict[str, Any]) -> str:
+    """``table`` (plain TOML data: booleans, strings, finite numbers, lists, nested tables) as TOML
+    text; ``ValueError`` for anything else."""
+    return "\n".join(_toml_lines(table)).lstrip("\n") + "\n"
+
+
 def _toml_lines(table: dict[str, Any], prefix: tuple[str, ...] = ()) -> list[str]:
     lines = [f"{k} = {_toml_value(v)}" for k, v in table.items() if not isinstance(v, dict)]
     for k, v in table.items():
@@ -122,5 +128,5 @@ def run_config(assets: Path, config: dict[str, Any], out: Path,
     if launch is not None:
         options["launch"] = {"position_ned_m": [float(x) for x in launch[0]], "yaw_deg": float(launch[1])}
     out.write_text("# Written by `latitude-edge demo` for one flight (the assets' config, absolute paths).\n"
-                   + "\n".join(_toml_lines(table)) + "\n")
+                   + toml_text(table))
     return out

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from latitude_edge.commands.demo import ASSETS_CONFIG, ASSETS_MARKER, TRUTH_TOLERANCE_M
-from latitude_edge.sim.demo_assets import write_manifest
+from latitude_edge.sim.demo_assets import toml_text, write_manifest
 from sitl_flights import GEO, small_camera
 
 NULL_LOCALISER = '''"""A localiser that never localises (the demo plumbing test)."""
@@ -40,12 +40,6 @@ def build(cfg):
 def _demo(*args: str, timeout_s: float) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "latitude_edge.cli", "demo", *args], capture_output=True, text=True,
                           timeout=timeout_s)
-
-
-def _toml(table: dict) -> str:
-    def value(v):
-        return json.dumps(v) if not isinstance(v, bool) else str(v).lower()
-    return "\n".join(f"{k} = {value(v)}" for k, v in table.items())
 
 
 def test_demo_option_and_asset_errors(tmp_path: Path) -> None:
@@ -86,9 +80,8 @@ def test_demo_plumbing_with_a_localiser_that_never_fixes(tmp_path: Path) -> None
     assets = tmp_path / "assets"
     assets.mkdir()
     (assets / "null_localiser.py").write_text(NULL_LOCALISER)
-    (assets / ASSETS_CONFIG).write_text("\n".join([
-        "[camera]", _toml(small_camera(64, 32)), "[frames]", _toml({"width": 64, "height": 32}),
-        "[geo_reference]", _toml(GEO), "[localiser]", 'factory = "null_localiser:build"']))
+    (assets / ASSETS_CONFIG).write_text(toml_text({"camera": small_camera(64, 32), "frames": {"width": 64, "height": 32},
+                                                   "geo_reference": GEO, "localiser": {"factory": "null_localiser:build"}}))
     write_manifest(assets, [ASSETS_CONFIG, "null_localiser.py"])
     out = tmp_path / "report"
     run = _demo("--assets", str(assets), "--mission", "ci", "--duration", "4", "--report", str(out), "--render-scale", "1",
@@ -130,15 +123,13 @@ def _ci_assets(demo_assets: Path, root: Path) -> Path:
     for key in ("map", "regressor"):
         (assets / options[key]).symlink_to((demo_assets / options[key]).resolve())
     assert "refine" not in options, "the demo config overrides the refinement itself: merge CI_REFINE into it"
-    (assets / ASSETS_CONFIG).write_text((demo_assets / ASSETS_CONFIG).read_text() + "\n[localiser.options.refine]\n"
-                                        + _toml(CI_REFINE) + "\n")
+    options["refine"] = CI_REFINE
+    (assets / ASSETS_CONFIG).write_text(toml_text(table))
     write_manifest(assets, asset_files(assets, options))
     return assets
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="issue 8 open: on the 18 dB demo map tracks drop after 3-20 s; this flight passed "
-                   "on a quiet machine (clean-clone CI) but failed twice under load (34 poses sent; poses > 5 m off, rule 12)")
 def test_ci_flight_with_the_demo_assets(demo_assets: Path, tmp_path: Path) -> None:
     out = tmp_path / "ci"
     run = _demo("--assets", str(_ci_assets(demo_assets, tmp_path)), *CI_FLIGHT, "--report", str(out), timeout_s=175)
