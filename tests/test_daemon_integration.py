@@ -157,7 +157,13 @@ def test_a_200_hz_flood_keeps_only_the_latest_frame() -> None:
         try:
             assert _wait(lambda: bool(_status(session)))
             camera = Camera(session)
-            published: list[int] = []
+            # One frame first, received before the flood: sequence gaps are counted from the first
+            # frame the daemon gets, so a flood whose first frames are superseded in the ring
+            # before the daemon's first read would leave those uncounted.
+            first = now_us()
+            camera.put(camera.frame(first))
+            assert _wait(lambda: _counter(session, "frames_received") == 1)
+            published: list[int] = [first]
             camera.stream(1.0, 200.0, on_frame=published.append)
             assert _wait(lambda: localiser.seen_usec and localiser.seen_usec[-1] == published[-1], 5.0)
             status = _status(session)
