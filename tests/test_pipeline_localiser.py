@@ -249,7 +249,7 @@ def test_a_slow_fix_is_caught_up_with_delta_odometry(scene):
     6 (9.6 m further, beyond the keyframe renewal distance). The autopilot's LOCAL_POSITION_NED
     (in its own, shifted origin) carries the fix there, a keyframe is rendered at the carried
     pose and the frame is aligned to it: a TRACK pose verified on frame 6, never the carried
-    one itself; tracking goes on from there."""
+    one itself; tracking goes on from there, on a keyframe rendered at the verified pose."""
     from types import SimpleNamespace
 
     from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
@@ -270,8 +270,12 @@ def test_a_slow_fix_is_caught_up_with_delta_odometry(scene):
         assert caught is not None and caught.kind is FixKind.TRACK, localiser.status()["last_failure"]
         assert pose_error(caught.c2w, PATH[6])[0] < 0.5
         assert localiser.status()["counters"]["caught_up"] == 1
+        # The catch-up's keyframe was rendered at the carried pose: one at the verified pose is
+        # rendered on the worker at once and installed with the next frame.
+        assert localiser.wait_for_keyframe(60.0)
         nxt = localiser.process(frame(image_at(PATH[7]), 7), ctl)
         assert nxt is not None and nxt.kind is FixKind.TRACK and pose_error(nxt.c2w, PATH[7])[0] < 0.5
+        assert localiser.status()["counters"]["keyframes_renewed"] == 1
     finally:
         localiser.close()
 

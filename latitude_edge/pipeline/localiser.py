@@ -23,7 +23,9 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   aligned to it from a grid of starts (:meth:`Tracker.relocate`). A pose that passes the
   tracker's gate is ``FixKind.TRACK`` for that frame (verified on it, never the propagated pose
   itself), and tracking goes on from it; a failure counts as a tracking failure (the next frame
-  tries again, from the same fix, until ``failures_before_relocalise``). Without the
+  tries again, from the same fix, until ``failures_before_relocalise``). An accepted catch-up
+  asks at once for a keyframe at its verified pose (the one it aligned to was rendered at the
+  prediction, metres off), rendered on the worker like every renewal. Without the
   autopilot's position increments over the gap there is no catching up (``no_odometry``): a
   keyframe rendered at a held pose far from the vehicle can still match the frame about as well
   as a right one on a blurry map. During the fix the autopilot samples keep flowing into the
@@ -326,6 +328,8 @@ class PipelineLocaliser:
         out = tracker.relocate(frame.capture_usec, pyramid, keyframe, prediction)
         if not out.ok:
             return self._tracking_failed("catch_up", out.failures)
+        if out.keyframe_requested:  # always: the keyframe was rendered at the prediction, metres off
+            self._submit_renewal()
         self._fresh_fix = False
         self._verified = True
         self._failures = 0
@@ -345,13 +349,7 @@ class PipelineLocaliser:
         tracker = self._tracker
         out = tracker.track(frame.capture_usec, frame.image)
         if out.keyframe_requested:
-            request = tracker.request
-            # Rendered where the vehicle will be once the keyframe is installed (the last renewals'
-            # lag ahead, motion model), not where it was asked for: under load a render takes a
-            # second, i.e. 5-7 m at the demo's speed. Pixels are still chosen on the request's frame.
-            ahead = tracker.motion.predict(request.t_us + self._renewal_lag_us).c2w if self._renewal_lag_us else request.c2w
-            self._renewal_requested_us = request.t_us
-            self._worker.submit(self._generation, self._render_job(tracker.camera, ahead, request.guide))
+            self._submit_renewal()
         if not out.ok:
             moved_m, turned_deg = pose_difference(out.candidate_c2w, out.prediction.c2w)
             return self._tracking_failed("tracking", out.failures, f"; {moved_m:.2f} m / {turned_deg:.2f} deg from the prediction "
@@ -361,6 +359,17 @@ class PipelineLocaliser:
         self._count("tracked")
         timing = {**{k: 1e3 * v for k, v in out.timings_s.items()}, "total": 1e3 * (time.perf_counter() - t0)}
         return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
+
+    def _submit_renewal(self) -> None:
+        """Hand the tracker's keyframe request to the worker. It is rendered where the vehicle
+        will be once installed (the last renewals' lag ahead, motion model), not where it was
+        asked for: under load a render takes a second, i.e. 5-7 m at the demo's speed. Pixels are
+        still chosen on the request's frame."""
+        tracker = self._tracker
+        request = tracker.request
+        ahead = tracker.motion.predict(request.t_us + self._renewal_lag_us).c2w if self._renewal_lag_us else request.c2w
+        self._renewal_requested_us = request.t_us
+        self._worker.submit(self._generation, self._render_job(tracker.camera, ahead, request.guide))
 
     def _render(self, camera: PinholeCamera, c2w: np.ndarray, guide: Pyramid, appearance: int | torch.Tensor,
                 poll: Callable[[], None]) -> Keyframe:
