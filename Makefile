@@ -34,13 +34,14 @@ demo: $(STAMP)
 	  rm -rf $(OUT)/survey-seed0 && $(BIN)/latitude-export synth --seed 0 --preset default --out $(OUT)/survey-seed0; \
 	fi
 
-# Rebuilds the demo map from scratch: survey, test flight, Mega-NeRF cells (edge profile), tile pack.
+# Rebuilds the demo map from scratch: survey, test flight, video (bench refine-vs-track), Mega-NeRF cells (edge profile), tile pack.
 # The training settings are the ones the committed map was built with (docs/results/demo-map/).
 # Then the demo regressor on that map, with the settings it was built with (docs/results/demo-regressor/).
 demo-assets: $(STAMP)
 	rm -rf $(RUNS)/survey-seed0 $(RUNS)/testflight-seed0 $(RUNS)/demo-map-ckpt $(DEMO)/map
 	$(BIN)/latitude-export synth --seed 0 --preset default --out $(RUNS)/survey-seed0
 	$(BIN)/latitude-export synth --seed 0 --preset default --kind test-flight --like $(RUNS)/survey-seed0 --out $(RUNS)/testflight-seed0
+	rm -rf $(RUNS)/video-demo-seed0 && $(BIN)/latitude-export synth --seed 0 --preset default --kind video --like $(RUNS)/survey-seed0 --out $(RUNS)/video-demo-seed0
 	$(BIN)/latitude-export train-nerf --data $(RUNS)/survey-seed0 --grid 2 2 --profile edge --out $(RUNS)/demo-map-ckpt \
 	  --iterations 6000 --batch-rays 512 --lr 5e-3 --depth-guided 8 8 --bf16 --pixels-per-image 30000 \
 	  --assign-samples 64 --threads 1 --eval-every 500 --checkpoint-every 1000 --samples 64 64

@@ -11,8 +11,10 @@ optical axis off nadir.
 The survey flies serpentine ("lawnmower") lines at several altitude layers, crossing the
 line direction between layers, with nadir and oblique cameras of random heading and small
 roll/pitch jitter. A test flight flies other lines (diagonal, at altitudes between the survey
-layers) with the camera heading along the track and test-kind lighting. Everything is
-deterministic from the seed.
+layers) with the camera heading along the track and test-kind lighting. A video is a stretch of
+a simulated mission (:mod:`latitude_edge.sim.mission`, flown by
+:func:`latitude_edge.sim.vehicle.fly`) filmed at a fixed rate through the vehicle's camera
+mount. Everything is deterministic from the seed (or the mission).
 """
 
 from __future__ import annotations
@@ -25,10 +27,15 @@ import numpy as np
 import torch
 
 from latitude_edge.camera import PinholeCamera
+from latitude_edge.config import MountSection
 from latitude_edge.dataset.layout import SIZE_DIVISOR
+from latitude_edge.frames import GeoReference
 from latitude_edge.geometry import so3_exp
+from latitude_edge.sim.camera_publisher import camera_c2w
 from latitude_edge.sim.city import City
 from latitude_edge.sim.lighting import Lighting
+from latitude_edge.sim.mission import mission
+from latitude_edge.sim.vehicle import fly
 
 #: Horizontal clearance between the outermost flight lines and the city's edge (fraction).
 EDGE_MARGIN = 0.12
@@ -40,6 +47,9 @@ JITTER_SIGMA = math.radians(1.5)
 JITTER_CLIP = math.radians(4.0)
 #: Position jitter (metres, per axis).
 POSITION_SIGMA_M = 1.0
+#: A video's default start: this long after the mission's start hover ends (the demo mission
+#: cruises at 5 m/s on its first straight leg by then), seconds.
+VIDEO_LEAD_S = 8.0
 
 
 @dataclass(frozen=True)
@@ -114,6 +124,23 @@ class Shot:
     original_name: str
 
 
+@dataclass(frozen=True)
+class VideoSpec:
+    """A video of mission preset ``mission``: ``duration_s`` seconds from flight time
+    ``start_s`` (seconds since the start of the mission's initial hover; ``None``: the hover's
+    end + :data:`VIDEO_LEAD_S`) at ``rate_hz`` frames per second."""
+
+    mission: str = "demo"
+    start_s: float | None = None
+    duration_s: float = 15.0
+    rate_hz: float = 10.0
+
+
+def tilt_deg(c2w: np.ndarray) -> float:
+    """Angle (deg) of the optical axis (-z of the camera) of a DRB c2w (3, 4) off the down axis."""
+    return math.degrees(math.acos(float(np.clip(-c2w[0, 2], -1.0, 1.0))))
+
+
 def camera_rotation(heading: float, tilt: float) -> np.ndarray:
     """c2w rotation (3, 3) in DRB of a camera looking ``tilt`` off nadir toward compass
     ``heading`` (radians), image top toward the heading (for nadir: the heading is "up")."""
@@ -173,6 +200,37 @@ def plan_test_flight(city: City, preset: FlightPreset, seed: int) -> list[Shot]:
         shots.append(Shot(f"{i:06d}", "test", _pose(rng, pos, alt, heading, tilt), lighting, math.degrees(tilt),
                           f"test_alt{alt:03.0f}_line{line:02d}_shot{k:03d}.png"))
     return _lifted(city, shots)
+
+
+def plan_video(spec: VideoSpec, mount: MountSection, geo: GeoReference, lighting: Lighting) -> list[Shot]:
+    """Consecutive frames (split ``test``) of the vehicle flying ``spec.mission``: frame ``k``
+    at flight time ``start_s + k / rate_hz`` (``round(duration_s * rate_hz)`` frames, at least
+    2), its c2w the camera of ``mount`` on the vehicle's true state
+    (:func:`latitude_edge.sim.camera_publisher.camera_c2w`, NED -> DRB by ``geo``), all under
+    ``lighting``. ``original_name`` records the mission and the frame's flight time (ms).
+    Raises ``ValueError`` naming the field when the stretch does not fit the mission."""
+    try:
+        trajectory = fly(mission(spec.mission))
+    except ValueError as e:
+        raise ValueError(f"video mission: {e}") from None
+    start_s = trajectory.flight_start_us * 1e-6 + VIDEO_LEAD_S if spec.start_s is None else float(spec.start_s)
+    count = round(spec.duration_s * spec.rate_hz) if spec.rate_hz > 0 else 0
+    end_s = trajectory.duration_us * 1e-6
+    if not (math.isfinite(start_s) and start_s >= 0):
+        raise ValueError(f"video start_s: expected seconds >= 0, got {spec.start_s!r}")
+    if not (0 < spec.rate_hz <= 1000 and count >= 2):
+        raise ValueError(f"video rate_hz / duration_s: expected a positive rate and at least 2 frames, got "
+                         f"{spec.rate_hz!r} Hz for {spec.duration_s!r} s")
+    t_us = np.round((start_s + np.arange(count) / spec.rate_hz) * 1e6).astype(np.int64)
+    if t_us[-1] > trajectory.duration_us:
+        raise ValueError(f"video start_s + duration_s: the stretch {start_s:g}-{t_us[-1] * 1e-6:g} s runs past the end "
+                         f"of mission {spec.mission!r} ({end_s:g} s)")
+    states = trajectory.sample(t_us)
+    shots = []
+    for k, (t, p, r) in enumerate(zip(t_us, states["position_ned_m"], states["r_ned_body"])):
+        c2w = camera_c2w(p, r, mount, geo)
+        shots.append(Shot(f"{k:06d}", "test", c2w, lighting, tilt_deg(c2w), f"video_{spec.mission}_t{t // 1000:07d}ms.png"))
+    return shots
 
 
 def ground_reach_m(shots: list[Shot], camera: PinholeCamera) -> float:

@@ -110,6 +110,12 @@ class FlightRecord:
     events: list[tuple[float, str]] = field(default_factory=list)
 
 
+def flight_lighting(seed: int = 0) -> Lighting:
+    """The lighting a flight's camera renders under (``CameraOptions.lighting_seed``): "test"
+    kind, no shadows."""
+    return Lighting.sample(np.random.default_rng([seed, 5]), "test")
+
+
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
     """A loopback port that was free a moment ago."""
     with socket.socket(socket.AF_INET, kind) as s:
@@ -165,7 +171,7 @@ class World:
         self.city = city or City.generate(CITY_SEED, CITY_PRESET)
         self.clock = SimClock(Clock(cfg.daemon.clock))
         self.truth = reported_point_truth(trajectory, self.clock, cfg)
-        self.lighting = Lighting.sample(np.random.default_rng([camera.lighting_seed, 5]), "test")
+        self.lighting = flight_lighting(camera.lighting_seed)
         self._poses: list[PoseMessage] = []
         self._lock = threading.Lock()
         self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port()}"
