@@ -284,30 +284,10 @@ def test_a_relocalisation_after_a_verified_track_starts_from_the_odometry(scene)
     """The track is verified on frame 1, then the daemon goes LOST (reset); the next global fix
     (frame 4) starts from frame 1's pose carried by the autopilot's increments, not from the
     regressor (2.9 m off by construction)."""
-    from types import SimpleNamespace
-
-    import torch
-
-    from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
-    from latitude_edge.geometry import matrix_to_euler321
-
-    from test_pipeline_scene import FRAME_US
-
     localiser = build_localiser(scene.config())
-    r_body_camera = np.array(scene.config().mount.r_body_camera)
-    velocity = R_NED_DRB_SOUTH_BACK @ ((PATH[1][:, 3] - PATH[0][:, 3]) / (FRAME_US * 1e-6))
-    yaw_rate = np.radians(0.5) / (FRAME_US * 1e-6)  # the path turns 0.5 degrees a frame
     try:
         ctl = control()
-        for k in range(6):  # the autopilot streams from the start
-            t_us = frame(image_at(PATH[k]), k).capture_usec
-            ned = R_NED_DRB_SOUTH_BACK @ PATH[k][:, 3]
-            rpy = matrix_to_euler321(torch.from_numpy(R_NED_DRB_SOUTH_BACK @ PATH[k][:, :3] @ r_body_camera.T)).numpy()
-            localiser.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=rpy[0], pitch=rpy[1], yaw=rpy[2], yawspeed=yaw_rate,
-                                                                     time_boot_ms=t_us // 1000), t_us)
-            localiser.on_mavlink_message("LOCAL_POSITION_NED", SimpleNamespace(x=ned[0], y=ned[1], z=ned[2], vx=velocity[0],
-                                                                               vy=velocity[1], vz=velocity[2],
-                                                                               time_boot_ms=t_us // 1000), t_us)
+        _stream_autopilot(localiser, scene, range(6))  # the autopilot streams from the start
         assert localiser.process(frame(image_at(PATH[0]), 0), ctl).kind is FixKind.GLOBAL
         tracked = localiser.process(frame(image_at(PATH[1]), 1), ctl)
         assert tracked is not None and tracked.kind is FixKind.TRACK
@@ -317,5 +297,69 @@ def test_a_relocalisation_after_a_verified_track_starts_from_the_odometry(scene)
         assert localiser.status()["counters"]["fix_from_odometry"] == 1
         assert pose_error(refix.prior_c2w, PATH[4])[0] < 0.5 < pose_error(prior_truth(PATH[4]), PATH[4])[0]
         assert pose_error(refix.c2w, PATH[4])[0] < 0.3
+    finally:
+        localiser.close()
+
+
+def _stream_autopilot(localiser, scene, frames) -> None:
+    """Feed ``localiser`` the autopilot's ATTITUDE and LOCAL_POSITION_NED (exact, the map's
+    origin and heading) at the times of the PATH frames ``frames``."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
+    from latitude_edge.geometry import matrix_to_euler321
+    from test_pipeline_scene import FRAME_US
+
+    r_body_camera = np.array(scene.config().mount.r_body_camera)
+    velocity = R_NED_DRB_SOUTH_BACK @ ((PATH[1][:, 3] - PATH[0][:, 3]) / (FRAME_US * 1e-6))
+    yaw_rate = np.radians(0.5) / (FRAME_US * 1e-6)  # the path turns 0.5 degrees a frame
+    for k in frames:
+        t_us = frame(image_at(PATH[k]), k).capture_usec
+        ned = R_NED_DRB_SOUTH_BACK @ PATH[k][:, 3]
+        rpy = matrix_to_euler321(torch.from_numpy(R_NED_DRB_SOUTH_BACK @ PATH[k][:, :3] @ r_body_camera.T)).numpy()
+        localiser.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=rpy[0], pitch=rpy[1], yaw=rpy[2], yawspeed=yaw_rate,
+                                                                 time_boot_ms=t_us // 1000), t_us)
+        localiser.on_mavlink_message("LOCAL_POSITION_NED", SimpleNamespace(x=ned[0], y=ned[1], z=ned[2], vx=velocity[0],
+                                                                           vy=velocity[1], vz=velocity[2],
+                                                                           time_boot_ms=t_us // 1000), t_us)
+
+
+def test_a_failing_track_is_relocked_from_the_odometry_not_refixed(scene):
+    """Two garbage frames fail the track (``failures_before_relocalise`` = 2); the next frame,
+    4 m on, is relocated from frame 1's pose carried by the autopilot's increments (a keyframe
+    rendered there, the grid of starts): a TRACK pose verified on it, no second global fix."""
+    localiser = build_localiser(scene.config())
+    try:
+        ctl = control()
+        _stream_autopilot(localiser, scene, range(8))
+        assert localiser.process(frame(image_at(PATH[0]), 0), ctl).kind is FixKind.GLOBAL
+        assert localiser.process(frame(image_at(PATH[1]), 1), ctl).kind is FixKind.TRACK
+        assert localiser.process(frame(garbage_image(1), 1.5), ctl) is None
+        assert localiser.process(frame(garbage_image(2), 2.5), ctl) is None
+        assert localiser.tracking  # relocking, not dropped
+        relocked = localiser.process(frame(image_at(PATH[5]), 5), ctl)
+        assert relocked is not None and relocked.kind is FixKind.TRACK, localiser.status()["last_failure"]
+        assert pose_error(relocked.c2w, PATH[5])[0] < 0.5
+        counters = localiser.status()["counters"]
+        assert counters["relocked"] == 1 and counters["global_fixes"] == 1 and "caught_up" not in counters
+        assert localiser.wait_for_keyframe(60.0)
+        nxt = localiser.process(frame(image_at(PATH[6]), 6), ctl)
+        assert nxt is not None and nxt.kind is FixKind.TRACK and pose_error(nxt.c2w, PATH[6])[0] < 0.5
+    finally:
+        localiser.close()
+
+
+def test_without_odometry_a_failing_track_is_dropped_at_once(scene):
+    """No autopilot increments: the streak drops the track (the next frame gets a global fix)."""
+    localiser = build_localiser(scene.config())
+    try:
+        ctl = control()
+        assert localiser.process(frame(image_at(PATH[0]), 0), ctl).kind is FixKind.GLOBAL
+        assert localiser.process(frame(image_at(PATH[1]), 1), ctl).kind is FixKind.TRACK
+        assert localiser.process(frame(garbage_image(1), 1.5), ctl) is None
+        assert localiser.process(frame(garbage_image(2), 2.5), ctl) is None
+        assert not localiser.tracking and "relocked" not in localiser.status()["counters"]
     finally:
         localiser.close()

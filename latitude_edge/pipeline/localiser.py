@@ -30,6 +30,13 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   keyframe rendered at a held pose far from the vehicle can still match the frame about as well
   as a right one on a blurry map. During the fix the autopilot samples keep flowing into the
   motion model (drained at every refinement step).
+- *Relocking* (after ``failures_before_relocalise`` tracking failures in a row, once the track
+  has a verified pose): the next frame is caught up as above from the last verified pose
+  instead of dropping the track (counter ``relocked``, event ``track_relock``); a failed relock
+  tries again on the next frame, ``relock_attempts`` times in a row, then the track is dropped
+  (at once without the autopilot's increments up to the failed frame).
+  A lost keyframe (renewal late, view left behind) costs a keyframe render this way, not a
+  global fix of tens of seconds; the pose is verified on the frame as every tracked one.
 - *Tracking*: motion-model prediction (constant velocity, refined by the autopilot's ATTITUDE /
   LOCAL_POSITION_NED when :meth:`on_mavlink_message` is fed) -> :meth:`Tracker.track` against
   the current keyframe -> ``FixKind.TRACK`` with the tracker's Hessian covariance and
@@ -125,6 +132,8 @@ class PipelineLocaliser:
         self._tracker: Tracker | None = None
         self._fix: GlobalFix | None = None
         self._fresh_fix = False  # the next frame is the first after a global fix
+        self._relocking = False  # the next frame is relocated from the last verified pose (a relock)
+        self._relocks_left = options.relock_attempts
         self._verified = False  # the current track has a pose verified by tracking (not just its fix)
         self._anchor: tuple[int, np.ndarray] | None = None  # the last verified pose of a dropped track
         self._renewal_requested_us = 0  # capture time of the frame that asked for the pending keyframe
@@ -150,7 +159,7 @@ class PipelineLocaliser:
             self._install_keyframe(frame.capture_usec)
         if self._tracker is not None and self._tracker.camera != frame.camera:
             self._drop("the camera intrinsics changed")
-        if self._tracker is not None and self._fresh_fix and self._moved_since_fix(frame.capture_usec):
+        if self._tracker is not None and (self._relocking or (self._fresh_fix and self._moved_since_fix(frame.capture_usec))):
             return self._catch_up(frame, control, t0)
         self._fresh_fix = False
         if self._tracker is not None:
@@ -213,6 +222,8 @@ class PipelineLocaliser:
         self._tracker = None
         self._fix = None
         self._fresh_fix = False
+        self._relocking = False
+        self._relocks_left = self.options.relock_attempts
         self._verified = False
         self._failures = 0
 
@@ -313,7 +324,7 @@ class PipelineLocaliser:
         return moved_m > cfg.renew_translation_m or turned_deg > cfg.renew_rotation_deg
 
     def _catch_up(self, frame: Frame, control: ProcessControl, t0: float) -> LocalisationResult | None:
-        """The first frame after a slow fix (see the module docstring)."""
+        """The first frame after a slow fix, or a relock's frame (see the module docstring)."""
         tracker = self._tracker
         prediction = tracker.predict(frame.capture_usec)
         if prediction.translation != SOURCE_POSITION:  # held or extrapolated over the gap: nothing to verify against
@@ -330,19 +341,40 @@ class PipelineLocaliser:
             return self._tracking_failed("catch_up", out.failures)
         if out.keyframe_requested:  # always: the keyframe was rendered at the prediction, metres off
             self._submit_renewal()
-        self._fresh_fix = False
-        self._verified = True
-        self._failures = 0
-        self._count("caught_up")
+        self._count("relocked" if self._relocking else "caught_up")
+        self._on_verified()
         timing = {"keyframe": 1e3 * (t1 - t0), "relocate": 1e3 * out.timings_s["align"], "total": 1e3 * (time.perf_counter() - t0)}
         return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
 
+    def _on_verified(self) -> None:
+        """A frame of the track was verified (tracked, caught up or relocked)."""
+        self._fresh_fix = self._relocking = False
+        self._verified = True
+        self._failures = 0
+        self._relocks_left = self.options.relock_attempts
+
+    def _odometry_covers(self, t_us: int) -> bool:
+        """Whether the autopilot's increments carry the track's last verified pose to ``t_us``."""
+        last = self._tracker.motion.last
+        return last is not None and self.motion.carry(last[0], last[1], t_us) is not None
+
     def _tracking_failed(self, reason: str, failures: tuple[str, ...], detail: str = "") -> None:
-        """Count a failed frame (``failed_<reason>``); enough in a row drop the track. Returns ``None``."""
+        """Count a failed frame (``failed_<reason>``). ``failures_before_relocalise`` in a row, or
+        a failed relock, relock the track (the next frame is relocated from the last verified
+        pose by the autopilot's odometry) while attempts are left, else drop it. Returns ``None``."""
         self._failures += 1
         self._fail(reason, "+".join(failures) + detail)
-        if self._failures >= self.options.failures_before_relocalise:
-            self._drop(f"{self._failures} tracking failures in a row")
+        if self._relocking or self._failures >= self.options.failures_before_relocalise:
+            if self._verified and self._relocks_left > 0 and self._odometry_covers(self._last_usec):
+                self._relocks_left -= 1
+                self._relocking = True
+                self._generation = self._worker.cancel()  # a renewal rendered before the streak is not wanted now
+                self._events.event(logging.INFO, "track_relock", failures=self._failures,
+                                   attempts_left=self._relocks_left)
+                self._failures = 0
+            else:
+                self._drop(f"{self._failures} tracking failures in a row" if not self._relocking
+                           else f"{self.options.relock_attempts} relocks from the odometry failed")
         return None
 
     def _track(self, frame: Frame, t0: float) -> LocalisationResult | None:
@@ -354,8 +386,7 @@ class PipelineLocaliser:
             moved_m, turned_deg = pose_difference(out.candidate_c2w, out.prediction.c2w)
             return self._tracking_failed("tracking", out.failures, f"; {moved_m:.2f} m / {turned_deg:.2f} deg from the prediction "
                                          f"({out.prediction.translation}, {out.prediction.rotation}), RMS {out.alignment.rms:.3f}")
-        self._failures = 0
-        self._verified = True
+        self._on_verified()
         self._count("tracked")
         timing = {**{k: 1e3 * v for k, v in out.timings_s.items()}, "total": 1e3 * (time.perf_counter() - t0)}
         return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)

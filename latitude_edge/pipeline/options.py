@@ -19,7 +19,11 @@ Every key, its default and its unit (see also ``deploy/latitude-edge.toml`` and 
   and :class:`~latitude_edge.tracking.AlignConfig`; the ``renew_*`` keys are the keyframe
   renewal thresholds. Keyframes are always renewed on the worker thread.
 - ``failures_before_relocalise`` (2): consecutive tracking failures after which the track is
-  dropped and the next frame gets a global fix.
+  relocked (below) or dropped, and the next frame gets a global fix.
+- ``relock_attempts`` (2): after such a streak, how many times in a row the next frame is
+  relocated from the last verified pose carried by the autopilot's delta odometry (a keyframe
+  rendered there, a grid of starts: the catch-up), one frame each, before the track is
+  dropped; 0 drops it at once. A relock needs a verified pose and the odometry.
 - ``keyframe_appearance`` (``"refined"``): the appearance keyframes are rendered with, the one
   the global fix found, or an integer embedding row.
 - ``keyframe_samples`` (``[]``): ``[coarse, fine]`` samples per keyframe ray; empty = those of
@@ -64,6 +68,7 @@ class PipelineOptions:
     refine: RefineConfig = dataclasses.field(default_factory=lambda: preset("edge"))
     tracker: TrackerConfig = dataclasses.field(default_factory=lambda: TrackerConfig(renew_inline=False))
     failures_before_relocalise: int = 2
+    relock_attempts: int = 2
     keyframe_appearance: str | int = APPEARANCE_REFINED
     keyframe_samples: tuple[int, int] | None = None
     keyframe_chunk_rays: int = 256
@@ -79,6 +84,7 @@ _SCALARS = {  # key -> (kind, check, expectation)
     "prior_uncertainty_m": (float, lambda v: math.isfinite(v) and v >= 0, "a non-negative number of metres"),
     "max_footprint_m": (float, lambda v: math.isfinite(v) and v > 0, "a positive number of metres"),
     "failures_before_relocalise": (int, lambda v: v >= 1, "an integer >= 1"),
+    "relock_attempts": (int, lambda v: v >= 0, "an integer >= 0"),
     "keyframe_chunk_rays": (int, lambda v: v >= 1, "an integer >= 1"),
     "use_autopilot": (bool, lambda v: True, "true or false"),
     "anchor_max_age_s": (float, lambda v: math.isfinite(v) and v >= 0, "a non-negative number of seconds"),
