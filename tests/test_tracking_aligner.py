@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from latitude_edge.geometry import so3_exp
-from latitude_edge.tracking.aligner import AlignConfig, GravityPrior, RotationPrior, align
+from latitude_edge.tracking.aligner import AlignConfig, GravityPrior, HeightPrior, RotationPrior, align
 from latitude_edge.tracking.covariance import pose_covariance
 from latitude_edge.tracking.flops import POINT_FLOPS, flops_per_frame, normal_equation_flops
 from latitude_edge.tracking.keyframe import keyframe_from_rgbd
@@ -188,3 +188,25 @@ def test_rotation_prior_holds_the_predicted_heading(keyframe):
     assert angle(loose.c2w[:, :3], truth[:, :3]) < 0.25 and angle(loose.c2w[:, :3], predicted) > 0.3
     with pytest.raises(ValueError, match="c2w_rotation"):
         RotationPrior(np.ones((3, 3)), 0.01)
+
+
+def test_height_prior_holds_the_predicted_height(keyframe):
+    """A tight height prior 0.6 m off along the map's down axis wins over the image there (and
+    its information shows in the covariance along down); a loose one leaves the image's answer."""
+    truth = pose(1)
+    height = float(DOWN_MAP @ truth[:, 3]) + 0.6
+    pyramid = Pyramid.build(frame(1)[0], LEVELS)
+    tight = align(keyframe, pyramid, CAMERA, pose(0), config=ALIGN, height=HeightPrior(DOWN_MAP, height, 0.001, 9.0))
+    loose = align(keyframe, pyramid, CAMERA, pose(0), config=ALIGN, height=HeightPrior(DOWN_MAP, height, 50.0, 9.0))
+    assert abs(float(DOWN_MAP @ tight.c2w[:, 3]) - height) < 0.1
+    assert pose_difference(loose.c2w, truth)[0] < 0.25 and abs(float(DOWN_MAP @ loose.c2w[:, 3]) - height) > 0.4
+
+    def down_variance(result):  # camera-frame translation covariance, projected on the map's down axis
+        a = result.c2w[:, :3].T @ DOWN_MAP
+        return float(a @ pose_covariance(result.hessian, result.residual_variance)[:3, :3] @ a)
+
+    assert down_variance(tight) < 0.1 * down_variance(loose)
+    with pytest.raises(ValueError, match="sigma_m"):
+        HeightPrior(DOWN_MAP, 1.0, 0.0)
+    with pytest.raises(ValueError, match="height_m"):
+        HeightPrior(DOWN_MAP, float("inf"), 0.1)

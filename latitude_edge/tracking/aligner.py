@@ -42,6 +42,13 @@ it comes from the autopilot's gyro-driven attitude increments: ``r_R = log(R_pre
 axes), Jacobian the identity to first order, weighed as the gravity prior. Over ground with
 little texture the photometric fit barely constrains the heading and drifts by degrees within
 a second while its residual stays small; the prior holds it to the gyro's increment.
+
+Height prior (optional, :class:`HeightPrior`): the predicted camera height along the map's down
+axis when the prediction's position comes from the autopilot's increments (its vertical is
+barometer / rangefinder aided): ``r_h = d . p - h_pred`` (``p`` the camera centre), Jacobian
+``(R^T d)^T`` on ``v``, weighed as the gravity prior (its ``sigma_m`` in metres). A nadir view
+sees height only through image scale, which a blurry render constrains least: without it the
+fit slid metres along the optical axis within a second in the simulated flights.
 """
 
 from __future__ import annotations
@@ -159,6 +166,30 @@ class RotationPrior:
 
 
 @dataclass(frozen=True)
+class HeightPrior:
+    """A predicted camera height: ``down_map`` (3,) the map's unit down axis (metric DRB
+    ``(1, 0, 0)``), ``height_m`` the predicted camera centre's coordinate along it (metres),
+    ``sigma_m`` its standard deviation, weighed with ``residual_inflation`` as :class:`GravityPrior`."""
+
+    down_map: np.ndarray
+    height_m: float
+    sigma_m: float
+    residual_inflation: float = 1.0
+
+    def __post_init__(self) -> None:
+        v = np.asarray(self.down_map, dtype=np.float64)
+        if v.shape != (3,) or not np.isfinite(v).all() or abs(np.linalg.norm(v) - 1.0) > 1e-6:
+            raise ValueError(f"height prior down_map: expected a unit 3-vector, got {self.down_map!r}")
+        object.__setattr__(self, "down_map", v)
+        if not np.isfinite(self.height_m):
+            raise ValueError(f"height prior height_m: expected a finite number of metres, got {self.height_m!r}")
+        for name in ("sigma_m", "residual_inflation"):
+            w = getattr(self, name)
+            if isinstance(w, bool) or not (isinstance(w, (int, float)) and np.isfinite(w) and w > 0):
+                raise ValueError(f"height prior {name}: expected a positive number, got {w!r}")
+
+
+@dataclass(frozen=True)
 class AlignResult:
     """Outcome of :func:`align` (statistics of the finest level at the final estimate).
 
@@ -195,17 +226,17 @@ class _Linearisation:
 
 class _Problem:
     """One pyramid level's residuals and normal equations over the unknowns ``columns``
-    (``(v, w)`` always first), with the gravity prior when given: ``down_keyframe`` the map's
-    down axis in the keyframe camera frame."""
+    (``(v, w)`` always first), with the priors that are given; ``t_wk`` (4, 4) the keyframe's
+    c2w (the priors are in the map frame)."""
 
     def __init__(self, ref: KeyframeLevel, frame: PyramidLevel, level: int, camera: PinholeCamera,
-                 config: AlignConfig, gravity: GravityPrior | None = None, down_keyframe: np.ndarray | None = None,
-                 rotation: RotationPrior | None = None, r_wk: np.ndarray | None = None) -> None:
+                 config: AlignConfig, t_wk: np.ndarray, gravity: GravityPrior | None = None,
+                 rotation: RotationPrior | None = None, height: HeightPrior | None = None) -> None:
         self.ref, self.frame, self.camera, self.config = ref, frame, camera, config
-        self.gravity, self.down_keyframe = gravity, down_keyframe
-        self.rotation, self.r_wk = rotation, r_wk
+        self.t_wk, self.gravity, self.rotation, self.height = t_wk, gravity, rotation, height
         self.prior_weight = 0.0
         self.rotation_weight = 0.0
+        self.height_weight = 0.0
         self.scale = float(1 << level)
         self.columns = config.columns(level)
         depth = -ref.points[:, 2]
@@ -254,21 +285,39 @@ class _Problem:
             self.prior_weight = self.gravity.residual_inflation * variance / self.gravity.sigma_rad ** 2
         if self.rotation is not None:
             self.rotation_weight = self.rotation.residual_inflation * variance / self.rotation.sigma_rad ** 2
+        if self.height is not None:
+            self.height_weight = self.height.residual_inflation * variance / self.height.sigma_m ** 2
         self._add_priors(lin, t_ck)
 
     def _add_priors(self, lin: _Linearisation, t_ck: np.ndarray) -> None:
         if self.prior_weight > 0:
             self._add_gravity(lin, t_ck)
+        if self.height_weight > 0:
+            self._add_height(lin, t_ck)
         if self.rotation_weight > 0:
-            r_wc = self.r_wk @ t_ck[:3, :3].T
+            r_wc = self.t_wk[:3, :3] @ t_ck[:3, :3].T
             e = cv2.Rodrigues(self.rotation.c2w_rotation.T @ r_wc)[0].ravel()  # log(R_pred^T R), camera axes
             lam = self.rotation_weight
             lin.cost += 0.5 * lam * float(e @ e)
             lin.hessian[3:6, 3:6] += lam * np.eye(3)
             lin.gradient[3:6] += lam * e
 
+    def _down_camera(self, t_ck: np.ndarray, down_map: np.ndarray) -> np.ndarray:
+        """``R^T d``: the map's axis ``down_map`` in the current camera frame."""
+        return t_ck[:3, :3] @ (self.t_wk[:3, :3].T @ down_map)
+
+    def _add_height(self, lin: _Linearisation, t_ck: np.ndarray) -> None:
+        prior = self.height
+        centre = self.t_wk[:3, :3] @ (-t_ck[:3, :3].T @ t_ck[:3, 3]) + self.t_wk[:3, 3]
+        r = float(prior.down_map @ centre) - prior.height_m
+        a = self._down_camera(t_ck, prior.down_map)  # d r / d v (right perturbation: p <- p + R v)
+        lam = self.height_weight
+        lin.cost += 0.5 * lam * r * r
+        lin.hessian[:3, :3] += lam * np.outer(a, a)
+        lin.gradient[:3] += lam * a * r
+
     def _add_gravity(self, lin: _Linearisation, t_ck: np.ndarray) -> None:
-        a = t_ck[:3, :3] @ self.down_keyframe  # R^T d: the map's down axis in the current camera frame
+        a = self._down_camera(t_ck, self.gravity.down_map)
         r = a - self.gravity.down_camera
         j = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])  # [a]_x
         lam = self.prior_weight
@@ -305,11 +354,12 @@ def _apply(t_ck: np.ndarray, exposure: np.ndarray, d: np.ndarray) -> tuple[np.nd
 
 def align(keyframe: Keyframe, frame: Pyramid, camera: PinholeCamera, c2w_init: np.ndarray,
           exposure_init: tuple[float, float] = (1.0, 0.0), config: AlignConfig = AlignConfig(),
-          gravity: GravityPrior | None = None, rotation: RotationPrior | None = None) -> AlignResult:
+          gravity: GravityPrior | None = None, rotation: RotationPrior | None = None,
+          height: HeightPrior | None = None) -> AlignResult:
     """Align ``frame`` (the pyramid of the observed, undistorted image of ``camera``) to
     ``keyframe`` starting from ``c2w_init`` (3, 4) metric DRB and ``exposure_init`` ``(a, b)``,
-    with the autopilot's ``gravity`` as a tilt prior and a predicted ``rotation`` as a rotation
-    prior when given (see the module docstring).
+    with the autopilot's ``gravity`` as a tilt prior, a predicted ``rotation`` and ``height``
+    as priors when given (see the module docstring).
 
     The pyramid needs at least as many levels as the keyframe, and ``config.iterations`` one
     entry per keyframe level. Never raises on bad image content: look at the result's
@@ -326,12 +376,10 @@ def align(keyframe: Keyframe, frame: Pyramid, camera: PinholeCamera, c2w_init: n
     t_wk = _homogeneous(keyframe.c2w)
     t_ck = np.linalg.inv(_homogeneous(init)) @ t_wk
     exposure = np.array([float(x) for x in exposure_init])
-    down_keyframe = None if gravity is None else keyframe.c2w[:, :3].T @ gravity.down_map
     iterations = [0] * n_levels
     converged = False
     for level in reversed(range(n_levels)):  # ends on level 0: ``lin`` is the finest level's
-        problem = _Problem(keyframe.levels[level], frame.levels[level], level, camera, config, gravity, down_keyframe,
-                           rotation, keyframe.c2w[:, :3])
+        problem = _Problem(keyframe.levels[level], frame.levels[level], level, camera, config, t_wk, gravity, rotation, height)
         lin = problem.linearise(t_ck, exposure)
         converged = False
         if lin.valid.sum() < config.min_points:

@@ -29,7 +29,10 @@ pitch are a tilt prior of standard deviation ``gravity_sigma_deg`` in the alignm
 tell tilt from a sideways shift, and a blurry map biases the pose along that ambiguity. When
 the prediction's rotation comes from the autopilot's attitude increments (gyro-driven), it is a
 rotation prior of ``rotation_prior_deg`` per axis (:class:`~.aligner.RotationPrior`): over
-ground with little texture the heading otherwise drifts by degrees within a second.
+ground with little texture the heading otherwise drifts by degrees within a second. When its
+position comes from the autopilot's increments, the predicted camera height is a prior of
+``height_prior_m`` (:class:`~.aligner.HeightPrior`): a nadir view sees height only through
+image scale, and the fit otherwise slid metres along the optical axis on a blurry map.
 
 Catching up (:meth:`Tracker.relocate`): a global fix takes seconds to tens of seconds, so the
 next frame is far from the fix's keyframe. The caller predicts the frame's pose over the gap
@@ -64,10 +67,10 @@ import torch
 
 from ..camera import PinholeCamera
 from ..geometry import geodesic_angle
-from .aligner import AlignConfig, AlignResult, GravityPrior, RotationPrior, align
+from .aligner import AlignConfig, AlignResult, GravityPrior, HeightPrior, RotationPrior, align
 from .covariance import camera_to_map, condition_number, marginal_information, pose_covariance, standard_deviations
 from .keyframe import Keyframe, KeyframeConfig
-from .motion_model import SOURCE_ATTITUDE, MotionModel, Prediction
+from .motion_model import SOURCE_ATTITUDE, SOURCE_POSITION, MotionModel, Prediction
 from .pyramid import Pyramid
 
 #: ``source(camera, c2w, guide) -> Keyframe``: render a keyframe at metric DRB ``c2w`` (3, 4)
@@ -101,6 +104,7 @@ class TrackerConfig:
     covariance_inflation: float = 9.0
     gravity_sigma_deg: float = 0.1
     rotation_prior_deg: float = 1.0
+    height_prior_m: float = 0.3
     relocate_radius_m: float = 3.0
     relocate_spacing_m: float = 1.5
     renew_inline: bool = True
@@ -111,7 +115,7 @@ class TrackerConfig:
                              f"got {len(self.align.iterations)}")
         for name in ("renew_translation_m", "renew_rotation_deg", "renew_rms_growth", "max_rms", "max_condition",
                      "max_sigma_m", "max_sigma_deg", "gate_translation_m", "gate_rotation_deg", "covariance_inflation",
-                     "gravity_sigma_deg", "rotation_prior_deg", "relocate_spacing_m"):
+                     "gravity_sigma_deg", "rotation_prior_deg", "height_prior_m", "relocate_spacing_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ValueError(f"tracker.{name}: expected a positive number, got {v!r}")
@@ -242,10 +246,14 @@ class Tracker:
         prediction = self.predict(t_us)
         pyramid = self.pyramid(image)
         t1 = time.perf_counter()
-        rotation = (RotationPrior(prediction.c2w[:, :3], np.radians(self.config.rotation_prior_deg), self.config.covariance_inflation)
+        cfg = self.config
+        rotation = (RotationPrior(prediction.c2w[:, :3], np.radians(cfg.rotation_prior_deg), cfg.covariance_inflation)
                     if prediction.rotation == SOURCE_ATTITUDE else None)
-        result = align(self.keyframe, pyramid, self.camera, prediction.c2w, self.exposure, self.config.align,
-                       gravity_prior(self.motion, self.config, t_us), rotation)
+        down = self.motion.r_ned_drb[2]
+        height = (HeightPrior(down, float(down @ prediction.c2w[:, 3]), cfg.height_prior_m, cfg.covariance_inflation)
+                  if prediction.translation == SOURCE_POSITION else None)
+        result = align(self.keyframe, pyramid, self.camera, prediction.c2w, self.exposure, cfg.align,
+                       gravity_prior(self.motion, cfg, t_us), rotation, height)
         return self._accept(t_us, pyramid, prediction, result, 0.0, {"pyramid": t1 - t0, "align": time.perf_counter() - t1})
 
     def relocate(self, t_us: int, pyramid: Pyramid, keyframe: Keyframe, prediction: Prediction) -> TrackResult:
