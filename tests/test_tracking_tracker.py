@@ -125,3 +125,29 @@ def test_relocate_catches_up_from_a_predicted_pose(offset_m, ok):
         assert tracker.motion.last[0] == 6 * FRAME_US and tracker.track(7 * FRAME_US, frame(7)[0]).ok
     else:
         assert out.failures and tracker.motion.last[0] == 0  # no pose, no estimate
+
+
+def test_the_autopilot_height_increment_is_a_height_prior(monkeypatch):
+    """With the prediction's position from the autopilot's increments, the aligner gets the
+    predicted camera height (along the map's down axis) as a prior of ``height_prior_m``; with a
+    constant-velocity or held prediction it gets none."""
+    import latitude_edge.tracking.tracker as module
+
+    seen = []
+    real_align = module.align
+
+    def spy(*args, **kwargs):
+        seen.append(args[8] if len(args) > 8 else kwargs.get("height"))
+        return real_align(*args, **kwargs)
+
+    monkeypatch.setattr(module, "align", spy)
+    tracker = _tracker(replace(CONFIG, height_prior_m=0.25))
+    assert tracker.track(FRAME_US, frame(1)[0]).ok and seen[-1] is None  # held: no increments
+    for k in range(3):  # the autopilot's LOCAL_POSITION_NED, here exact (NED = r_ned_drb @ DRB)
+        tracker.motion.add_local_position(k * FRAME_US + FRAME_US, *(tracker.motion.r_ned_drb @ pose(k + 1)[:, 3]))
+    out = tracker.track(2 * FRAME_US, frame(2)[0])
+    assert out.ok and out.prediction.translation == SOURCE_POSITION
+    prior = seen[-1]
+    down = tracker.motion.r_ned_drb[2]
+    assert prior.sigma_m == 0.25 and np.array_equal(prior.down_map, down)
+    assert prior.height_m == pytest.approx(float(down @ out.prediction.c2w[:, 3]))

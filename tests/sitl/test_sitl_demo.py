@@ -105,9 +105,23 @@ def test_demo_plumbing_with_a_localiser_that_never_fixes(tmp_path: Path) -> None
 #: 3-minute test no time to track; 120 steps (the last 40 precise) take about a third of that.
 CI_FLIGHT = ("--mission", "demo", "--duration", "140")
 CI_REFINE = {"steps": 120, "min_steps": 80, "precise_from_step": 80}
-#: Rule 9 (a gap > 200 ms): when tracking is lost the daemon stops sending until a new fix, as it
-#: must (rule 18); each loss is one gap.
+#: Rule 9 (a gap > 200 ms): on two cores shared with the simulator's camera renderer the daemon
+#: drops frames (latest-frame intake) and a failed frame is not sent (rule 18), so short gaps
+#: occur; what the test bounds is the silence after the first fix (MAX_SILENT_FRACTION of that
+#: time in gaps, none longer than MAX_GAP_S: a relock costs about a second, a lost track tens).
 TOLERATED_RULES = {"9"}
+MAX_SILENT_FRACTION = 0.2
+MAX_GAP_S = 5.0
+
+
+def _silence_after_first_fix(report: dict) -> tuple[float, float]:
+    """The fraction of the time from the first pose to the last spent in gaps > 200 ms between
+    pose arrivals, and the longest such gap (seconds)."""
+    arrivals = sorted(p["arrival_us"] for p in report["daemon_poses"])
+    gaps = [(b - a) * 1e-6 for a, b in zip(arrivals, arrivals[1:])]
+    span = (arrivals[-1] - arrivals[0]) * 1e-6
+    silent = sum(g for g in gaps if g > 0.2)
+    return silent / span, max(gaps)
 
 
 def _ci_assets(demo_assets: Path, root: Path) -> Path:
@@ -130,8 +144,6 @@ def _ci_assets(demo_assets: Path, root: Path) -> Path:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="issue 8 open, a real defect: on the 18 dB demo map this flight passed in 3 of 4 "
-                   "clean-clone CI runs; the 4th sent poses 5.2-7.0 m off the truth after a lost track (rule 12)")
 def test_ci_flight_with_the_demo_assets(demo_assets: Path, tmp_path: Path) -> None:
     out = tmp_path / "ci"
     run = _demo("--assets", str(_ci_assets(demo_assets, tmp_path)), *CI_FLIGHT, "--report", str(out), timeout_s=175)
@@ -139,9 +151,10 @@ def test_ci_flight_with_the_demo_assets(demo_assets: Path, tmp_path: Path) -> No
     report = json.loads((out / "report.json").read_text())
     s = report["summary"]
     assert set(s["violations_by_rule"]) <= TOLERATED_RULES, "\n".join(report["autopilot"]["checker"])
-    assert s["violations_by_rule"].get("9", 0) <= 10
     assert s["time_to_first_fix_s"] is not None and s["time_to_first_fix_s"] <= 60.0
     assert s["poses"] >= 150 and s["latency_ms"]["p95"] <= 150.0
+    silent, longest_s = _silence_after_first_fix(report)
+    assert silent <= MAX_SILENT_FRACTION and longest_s <= MAX_GAP_S, (silent, longest_s)
     assert s["vpe_position_error_m"]["p95"] < TRUTH_TOLERANCE_M and s["vpe_position_error_m"]["mean"] < 2.0
     assert s["vpe_yaw_error_deg"]["p95"] < 5.0
     assert report["daemon_status"]["counters"]["poses_sent"] == s["poses"]
