@@ -38,6 +38,34 @@ def test_mobile_backbone_width_and_stride():
         build_backbone("vgg16", 0.5)
 
 
+def test_norm_option_and_batch_independence():
+    f, _ = build_backbone("mobile", 0.125, "group")
+    assert any(isinstance(m, nn.GroupNorm) for m in f) and not any(isinstance(m, nn.BatchNorm2d) for m in f)
+    assert RegressorConfig.edge().backbone_norm == "group" and RegressorConfig.paper().backbone_norm == "batch"
+    torch.manual_seed(0)
+    model = PoseRegressor(RegressorConfig.edge(**TINY))  # train mode: GroupNorm output ignores batch-mates
+    x = torch.rand(4, 3, 16, 32)
+    torch.testing.assert_close(model(x)[0][:1], model(x[:1])[0])
+    with pytest.raises(ValueError, match="backbone norm"):
+        mobile_features(0.5, "layer")
+    with pytest.raises(ValueError, match="backbone_norm"):
+        build_backbone("vgg16", 1.0, "group")
+
+
+def test_flatten_head_keeps_the_feature_map_and_leaves_batchnorm_alone():
+    torch.manual_seed(0)
+    model = PoseRegressor(RegressorConfig.edge(head="flatten", backbone_norm="batch", **TINY))
+    channels = model.backbone[-3].out_channels
+    assert model.head[0].in_features == channels  # 16 x 32 input: a 1 x 1 feature map
+    wide = PoseRegressor(RegressorConfig.edge(head="flatten", **{**TINY, "input_height": 64, "input_width": 128}))
+    assert wide.head[0].in_features == channels * 2 * 4
+    assert all(float(m.running_mean.abs().max()) == 0.0 for m in model.modules() if isinstance(m, nn.BatchNorm2d))
+    p, q = wide.eval()(torch.rand(3, 3, 64, 128))
+    assert p.shape == (3, 3) and q.shape == (3, 4)
+    with pytest.raises(ValueError, match="regressor.head"):
+        RegressorConfig(head="max")
+
+
 def test_outputs_are_metric_position_and_canonical_unit_quaternion():
     torch.manual_seed(0)
     cfg = RegressorConfig.edge(position_origin_m=(10.0, -20.0, 30.0), position_scale_m=50.0, **TINY)
@@ -70,6 +98,9 @@ def test_config_round_trip_and_errors():
     assert RegressorConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
     with pytest.raises(ValueError, match="missing key"):
         RegressorConfig.from_dict({"backbone": "vgg16"})
+    # documents written before ``head`` / ``backbone_norm`` existed: GAP and BatchNorm
+    legacy = {k: v for k, v in cfg.to_dict().items() if k not in ("head", "backbone_norm")}
+    assert RegressorConfig.from_dict(legacy) == cfg
     with pytest.raises(ValueError, match="unknown key"):
         RegressorConfig.from_dict({**cfg.to_dict(), "dropout": 0.5})
     with pytest.raises(ValueError, match="input_height"):

@@ -25,8 +25,10 @@ from latitude_export.regressor.pose_images import PoseImages
 from latitude_export.regressor.train import TrainConfig, evaluate, mean_pose, train_regressor
 
 H, W = 16, 32
+# BatchNorm: flat images carry their pose in their absolute level, which GroupNorm (the edge
+# default) normalises away per image
 CONFIG = RegressorConfig.edge(input_height=H, input_width=W, backbone_width=0.125, fc_dims=(32, 32, 16),
-                              position_origin_m=(-50.0, 0.0, 0.0), position_scale_m=20.0)
+                              position_origin_m=(-50.0, 0.0, 0.0), position_scale_m=20.0, backbone_norm="batch")
 
 
 def _learnable_set(n: int = 16, seed: int = 0) -> PoseImages:

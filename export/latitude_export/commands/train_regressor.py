@@ -14,10 +14,11 @@ from latitude_edge.cli_common import UserError, size_argument
 from latitude_edge.dataset.reader import ImageRecord, load_dataset
 from latitude_edge.maps.tile_pack import load_map
 
-from ..regressor.augmentation import AugmentationConfig, Synthesiser
+from ..regressor.augmentation import AugmentationConfig, Synthesiser, camera_at_size
 from ..regressor.map_views import MapViewRenderer, check_appearance_rows
 from ..regressor.network import PoseRegressor, RegressorConfig
 from ..regressor.report import write_training_report
+from ..regressor.roll_augmentation import RollAugmentation
 from ..regressor.train import TrainConfig, load_pose_images, mean_pose, train_regressor
 
 HELP = "Train the pose regressor on a dataset, augmented with views rendered from a Mega-NeRF map."
@@ -45,6 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint-every", type=int, default=t.checkpoint_every, metavar="EPOCHS", help="0: only the best")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--no-augmentation", action="store_true", help="train on the real images only (to measure the effect)")
+    parser.add_argument("--roll-deg", type=float, default=0.0, metavar="DEG",
+                        help="roll every training image by U(-DEG, DEG) about its optical axis (exact labels; "
+                             "180 = every heading for nadir views; 0 = off)")
     g = parser.add_argument_group("augmentation (paper section IV-B)")
     g.add_argument("--aug-height-m", type=float, default=a.height_m, help="rectangle extent along DRB z (back), metres")
     g.add_argument("--aug-width-m", type=float, default=a.width_m, help="rectangle extent along DRB y (right), metres")
@@ -86,15 +90,16 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:  # DatasetError names the image file
         raise UserError(str(e)) from None
     synthesiser = None if aug_cfg is None else _synthesiser(args.map, aug_cfg, train_records, height, width, args.seed)
+    roll = _roll(args.roll_deg, train_records, height, width) if args.roll_deg else None
     torch.manual_seed(args.seed)
     model = PoseRegressor(config)
     model.init_output(*mean_pose(train))
     args.out.mkdir(parents=True, exist_ok=True)
-    result = train_regressor(model, train, val, train_cfg, synthesiser, args.out, progress)
+    result = train_regressor(model, train, val, train_cfg, synthesiser, args.out, progress, roll)
     settings = {"data": str(args.data), "map": None if args.map is None else str(args.map), "profile": args.profile,
                 "network": config.to_dict(), "train": dataclasses.asdict(train_cfg),
                 "augmentation": None if aug_cfg is None else dataclasses.asdict(aug_cfg),
-                "train_images": len(train), "val_images": 0 if val is None else len(val), "threads": args.threads}
+                "roll_deg": args.roll_deg, "train_images": len(train), "val_images": 0 if val is None else len(val), "threads": args.threads}
     write_training_report(args.out, result, settings)
     summary = f"trained {result.history[-1]['epoch'] + 1} epochs in {result.wall_s:.0f} s"
     if result.best_val is not None:
@@ -112,5 +117,18 @@ def _synthesiser(map_dir: Path, config: AugmentationConfig, records: Sequence[Im
         c2w = torch.stack([torch.as_tensor(r.c2w_metric) for r in records])
         return Synthesiser(config, MapViewRenderer(renderer), c2w, [r.camera for r in records],
                            [r.appearance_index for r in records], height, width, seed + 1)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def _roll(max_deg: float, records: Sequence[ImageRecord], height: int, width: int) -> RollAugmentation:
+    """The roll augmentation for the records' common camera at the network input size."""
+    camera = records[0].camera
+    for r in records:
+        if r.camera.intrinsics.tolist() != camera.intrinsics.tolist() or r.camera.has_distortion:
+            raise UserError(f"--roll-deg: training image {r.name!r} has other or distorted intrinsics than "
+                            f"{records[0].name!r}; the roll augmentation needs one undistorted camera")
+    try:
+        return RollAugmentation(camera_at_size(camera, width, height), max_deg)
     except ValueError as e:
         raise UserError(str(e)) from None

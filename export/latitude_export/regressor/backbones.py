@@ -8,16 +8,25 @@ the regressor pools it globally, so any input size works.
   26, 28; ReLUs after each; max-pools at 4, 9, 16, 23, 30), so DFNet's ``encoder.<i>.*`` state
   dict keys load unchanged. 512 output channels, stride 32.
 - :func:`mobile_features`: a MobileNet-v1-like stack of depthwise-separable blocks
-  (3x3 depthwise + BN + ReLU6, 1x1 pointwise + BN + ReLU6) meant to be trained from scratch on
-  the edge; ``width`` scales every channel count. ``round(1024 * width)`` output channels,
-  stride 32.
+  (3x3 depthwise + norm + ReLU6, 1x1 pointwise + norm + ReLU6) meant to be trained from scratch
+  on the edge; ``width`` scales every channel count. ``round(1024 * width)`` output channels,
+  stride 32. ``norm``: ``"batch"`` (BatchNorm) or ``"group"`` (GroupNorm, up to 8 groups).
+  BatchNorm at the regressor's batch size (8) and its last feature maps (2 x 4 at 120 x 60)
+  normalises over 64 values per channel: the network learns to depend on its batch-mates, and
+  in eval mode (running statistics, unbiased variance) it computes another function (measured
+  on 8 memorised images: 0.34 m in train mode, 17.6 m in eval mode; ``tests/test_regressor_overfit.py``).
+  GroupNorm normalises each image on its own, so training and inference compute the same thing.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from torch import nn
+
+NORMS = ("batch", "group")
+_MAX_GROUPS = 8
 
 _VGG16_CFG: tuple[int | str, ...] = (64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512, "M", 512, 512, 512, "M")
 
@@ -42,30 +51,37 @@ def vgg16_features() -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-def _conv_bn(c_in: int, c_out: int, kernel: int, stride: int, groups: int = 1) -> list[nn.Module]:
+def _norm(channels: int, norm: str) -> nn.Module:
+    return nn.BatchNorm2d(channels) if norm == "batch" else nn.GroupNorm(math.gcd(channels, _MAX_GROUPS), channels)
+
+
+def _conv_norm(c_in: int, c_out: int, kernel: int, stride: int, norm: str, groups: int = 1) -> list[nn.Module]:
     return [
         nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=kernel // 2, groups=groups, bias=False),
-        nn.BatchNorm2d(c_out),
+        _norm(c_out, norm),
         nn.ReLU6(inplace=True),
     ]
 
 
-def mobile_features(width: float = 1.0) -> nn.Sequential:
-    """MobileNet-like features; ``width`` > 0 multiplies every channel count (minimum 8)."""
+def mobile_features(width: float = 1.0, norm: str = "batch") -> nn.Sequential:
+    """MobileNet-like features; ``width`` > 0 multiplies every channel count (minimum 8);
+    ``norm`` is ``"batch"`` or ``"group"``."""
     if not width > 0:
         raise ValueError(f"backbone width: expected a positive multiplier, got {width!r}")
+    if norm not in NORMS:
+        raise ValueError(f"backbone norm: expected one of {list(NORMS)}, got {norm!r}")
     scale = lambda c: max(8, round(c * width))  # noqa: E731
-    layers = _conv_bn(3, scale(_MOBILE_STEM), 3, 2)
+    layers = _conv_norm(3, scale(_MOBILE_STEM), 3, 2, norm)
     channels = scale(_MOBILE_STEM)
     for c_out, stride in _MOBILE_BLOCKS:
-        layers += _conv_bn(channels, channels, 3, stride, groups=channels)
-        layers += _conv_bn(channels, scale(c_out), 1, 1)
+        layers += _conv_norm(channels, channels, 3, stride, norm, groups=channels)
+        layers += _conv_norm(channels, scale(c_out), 1, 1, norm)
         channels = scale(c_out)
     return nn.Sequential(*layers)
 
 
-BACKBONES: dict[str, Callable[[float], nn.Sequential]] = {
-    "vgg16": lambda width: vgg16_features(),
+BACKBONES: dict[str, Callable[[float, str], nn.Sequential]] = {
+    "vgg16": lambda width, norm: vgg16_features(),
     "mobile": mobile_features,
 }
 
@@ -78,12 +94,14 @@ def output_channels(features: nn.Sequential) -> int:
     return convs[-1].out_channels
 
 
-def build_backbone(name: str, width: float = 1.0) -> tuple[nn.Sequential, int]:
-    """Backbone ``name`` (``"vgg16"`` or ``"mobile"``; ``width`` applies to ``mobile`` only)
-    and its output channel count."""
+def build_backbone(name: str, width: float = 1.0, norm: str = "batch") -> tuple[nn.Sequential, int]:
+    """Backbone ``name`` (``"vgg16"`` or ``"mobile"``; ``width`` and ``norm`` apply to ``mobile``
+    only) and its output channel count."""
     if name not in BACKBONES:
         raise ValueError(f"backbone: expected one of {sorted(BACKBONES)}, got {name!r}")
     if name == "vgg16" and width != 1.0:
         raise ValueError(f"backbone_width: vgg16 has a fixed width (1.0), got {width!r}")
-    features = BACKBONES[name](width)
+    if name == "vgg16" and norm != "batch":
+        raise ValueError(f"backbone_norm: vgg16 has no normalisation layers (use the default), got {norm!r}")
+    features = BACKBONES[name](width, norm)
     return features, output_channels(features)

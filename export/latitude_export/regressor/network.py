@@ -3,8 +3,11 @@
 ``PoseRegressor(image) -> (position, quaternion)``:
 
 - ``image``: float32 (N, 3, H, W) RGB in [0, 1]; ``(image - mean) / std`` happens inside.
-- backbone (:mod:`.backbones`) -> global average pool -> 4 fully connected layers
-  (``C -> fc_dims[0] -> fc_dims[1] -> fc_dims[2] -> 7``, ReLU between) -> ``(h_p, h_q)``.
+- backbone (:mod:`.backbones`) -> pooling -> 4 fully connected layers
+  (``F -> fc_dims[0] -> fc_dims[1] -> fc_dims[2] -> 7``, ReLU between) -> ``(h_p, h_q)``.
+  Pooling (``head``): ``"gap"`` averages the (N, C, H', W') feature map over the image
+  (``F = C``; where things are in the view is lost), ``"flatten"`` keeps the whole map
+  (``F = C * H' * W'``, e.g. 512 x 2 x 4 at 120 x 60 input; fixed input size).
 - ``position`` (N, 3): **metric DRB metres**, ``position_origin_m + position_scale_m * h_p``.
   The head thus regresses a normalised position (``position_origin_m`` / ``position_scale_m``
   are the dataset's ``origin_drb`` / ``pose_scale_factor``: outputs of order 1), while the
@@ -30,11 +33,13 @@ from .backbones import build_backbone
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+HEADS = ("gap", "flatten")
 
 
 @dataclass(frozen=True)
 class RegressorConfig:
-    """Architecture, input size (pixels), input normalisation and position scaling (metres)."""
+    """Architecture (backbone, its width and normalisation layers, ``head`` pooling), input size
+    (pixels), input normalisation and position scaling (metres)."""
 
     backbone: str = "mobile"
     backbone_width: float = 0.5
@@ -45,8 +50,12 @@ class RegressorConfig:
     std: tuple[float, float, float] = IMAGENET_STD
     position_origin_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     position_scale_m: float = 1.0
+    head: str = "gap"
+    backbone_norm: str = "batch"
 
     def __post_init__(self) -> None:
+        if self.head not in HEADS:
+            raise ValueError(f"regressor.head: expected one of {list(HEADS)}, got {self.head!r}")
         for name in ("input_height", "input_width"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -66,8 +75,10 @@ class RegressorConfig:
 
     @classmethod
     def edge(cls, **overrides: Any) -> "RegressorConfig":
-        """The light edge network: MobileNet-like at width 0.5 (512 channels), 480 x 240."""
-        return cls(**{"backbone": "mobile", "backbone_width": 0.5, "fc_dims": (512, 256, 128), **overrides})
+        """The light edge network: MobileNet-like at width 0.5 (512 channels) with GroupNorm
+        (batch-independent, see :mod:`.backbones`), 480 x 240."""
+        return cls(**{"backbone": "mobile", "backbone_width": 0.5, "fc_dims": (512, 256, 128), "backbone_norm": "group",
+                      **overrides})
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (tuples as lists)."""
@@ -75,13 +86,14 @@ class RegressorConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "regressor") -> "RegressorConfig":
-        """Inverse of :meth:`to_dict`; errors name ``where`` and the key."""
+        """Inverse of :meth:`to_dict`; errors name ``where`` and the key. ``head`` and
+        ``backbone_norm`` may be absent (documents written before they existed: the defaults)."""
         if not isinstance(d, dict):
             raise ValueError(f"{where}: expected an object, got {type(d).__name__}")
         known = {f.name for f in fields(cls)}
         if set(d) - known:
             raise ValueError(f"{where}: unknown key(s) {sorted(set(d) - known)}")
-        missing = sorted(known - set(d))
+        missing = sorted(known - set(d) - {"head", "backbone_norm"})
         if missing:
             raise ValueError(f"{where}: missing key(s) {missing}")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
@@ -93,8 +105,8 @@ class PoseRegressor(nn.Module):
     def __init__(self, config: RegressorConfig) -> None:
         super().__init__()
         self.config = config
-        self.backbone, channels = build_backbone(config.backbone, config.backbone_width)
-        dims = (channels, *config.fc_dims)
+        self.backbone, channels = build_backbone(config.backbone, config.backbone_width, config.backbone_norm)
+        dims = (channels * self._feature_cells(), *config.fc_dims)
         layers: list[nn.Module] = []
         for d_in, d_out in zip(dims[:-1], dims[1:]):
             layers += [nn.Linear(d_in, d_out), nn.ReLU(inplace=True)]
@@ -104,10 +116,21 @@ class PoseRegressor(nn.Module):
         self.register_buffer("position_origin", torch.tensor(config.position_origin_m, dtype=torch.float32))
         self.position_scale = float(config.position_scale_m)
 
+    @torch.no_grad()
+    def _feature_cells(self) -> int:
+        """``H' * W'`` of the backbone's feature map at the input size for ``"flatten"``, else 1."""
+        if self.config.head == "gap":
+            return 1
+        self.backbone.eval()  # a probe forward must not touch the BatchNorm statistics
+        shape = self.backbone(torch.zeros(1, 3, self.config.input_height, self.config.input_width)).shape
+        self.backbone.train()
+        return int(shape[2] * shape[3])
+
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """See the module docstring; returns ``(position_m, quaternion_wxyz)``."""
         features = self.backbone((image - self.mean) / self.std)
-        out = self.head(features.mean(dim=(2, 3)))
+        pooled = features.mean(dim=(2, 3)) if self.config.head == "gap" else features.flatten(1)
+        out = self.head(pooled)
         position = self.position_origin + self.position_scale * out[:, :3]
         return position, quat_normalize(out[:, 3:])
 

@@ -28,6 +28,7 @@ from .checkpoint import save_checkpoint
 from .loss import RegressorLoss, position_distance
 from .network import PoseRegressor
 from .pose_images import PoseImages, pose_images, to_uint8
+from .roll_augmentation import RollAugmentation
 
 Progress = Callable[[str], None]
 
@@ -115,10 +116,12 @@ def train_regressor(
     synthesiser: Synthesiser | None = None,
     out_dir: Path | None = None,
     progress: Progress | None = None,
+    roll: RollAugmentation | None = None,
 ) -> TrainResult:
     """Train ``model`` in place. With ``out_dir``: ``checkpoints/epoch_<k>`` every
     ``checkpoint_every`` epochs and ``regressor.*`` for the best validation loss (the last
-    epoch without a validation set). ``progress`` receives one line per epoch / render."""
+    epoch without a validation set). ``progress`` receives one line per epoch / render.
+    ``roll``: every training batch (real and synthetic) is rolled about the optical axis."""
     if len(train) == 0:
         raise ValueError("train: the training set is empty")
     torch.manual_seed(config.seed)
@@ -138,7 +141,7 @@ def train_regressor(
             if synthesiser.refresh(epoch, lambda k, n: say(f"epoch {epoch}: rendering views {k}/{n}") if k == n or k % 10 == 0 else None):
                 result.render_s += time.perf_counter() - t0
         row = _train_epoch(model, train, synthesiser.views if synthesiser is not None else None, loss_fn, optimiser,
-                           scheduler, config.batch_size, generator)
+                           scheduler, config.batch_size, generator, roll)
         row["epoch"] = epoch
         last = epoch == config.epochs - 1
         if val is not None and len(val) and (epoch % config.val_every == 0 or last):
@@ -160,7 +163,7 @@ def train_regressor(
 
 def _train_epoch(model: PoseRegressor, train: PoseImages, syn: PoseImages | None, loss_fn: RegressorLoss,
                  optimiser: torch.optim.Optimizer, scheduler: torch.optim.lr_scheduler.LRScheduler,
-                 batch_size: int, generator: torch.Generator) -> dict[str, Any]:
+                 batch_size: int, generator: torch.Generator, roll: RollAugmentation | None) -> dict[str, Any]:
     model.train()
     order = torch.randperm(len(train), generator=generator)
     sums = {"loss": 0.0, "loss_real": 0.0, "loss_syn": 0.0}
@@ -168,8 +171,12 @@ def _train_epoch(model: PoseRegressor, train: PoseImages, syn: PoseImages | None
     for s in range(0, len(train), batch_size):
         index = order[s:s + batch_size]
         images, p, q = train.batch(index)
+        if roll is not None:
+            images, q = roll(images, q, generator)
         if syn is not None and len(syn):
             syn_images, p_syn, q_syn = syn.batch(torch.randint(len(syn), (len(index),), generator=generator))
+            if roll is not None:
+                syn_images, q_syn = roll(syn_images, q_syn, generator)
             p_hat, q_hat = model(torch.cat([images, syn_images]))
             n = len(index)
             terms = loss_fn((p_hat[:n], q_hat[:n], p, q), (p_hat[n:], q_hat[n:], p_syn, q_syn))
