@@ -127,3 +127,39 @@ def test_all_runs_what_is_given_and_compares_with_the_limit(scene, report, tmp_p
     capsys.readouterr()
     assert main(["bench", "flops", "--refine-vs-track", str(out / "bench_flight.json"), "--matmul-seconds", "0.01"]) == 2
     assert "key 'mode': expected 'refine-vs-track'" in capsys.readouterr().err
+
+
+def _daemon_config(path, map_dir, tracker: str = "") -> None:
+    """A daemon config for ``map_dir`` (the regressor file is only checked to exist)."""
+    (path.parent / "regressor.onnx").write_bytes(b"not read by the bench")
+    path.write_text(f'[geo_reference]\nlatitude_deg = 47.0\nlongitude_deg = 8.0\n[localiser]\nfactory = "x:y"\n'
+                    f'[localiser.options]\nmap = "{map_dir}"\nregressor = "regressor.onnx"\n{tracker}')
+
+
+def test_with_a_daemon_config_the_tracker_gets_its_options_and_a_simulated_autopilot(scene, tmp_path):
+    map_dir, video = scene
+    config = tmp_path / "daemon.toml"
+    _daemon_config(config, map_dir, "[localiser.options.tracker]\ngate_translation_m = 2.5\nheight_prior_m = 0.4\n"
+                                    "[localiser.options.tracker.keyframe]\nlevels = 3\n"
+                                    "[localiser.options.tracker.align]\niterations = [6, 6, 8]\n")
+    out = tmp_path / "out"
+    args = ["--frames", "4", "--steps", "3", "--start-translation-m", "1", "--start-rotation-deg", "1", "--seed", "3"]
+    assert main(["bench", "refine-vs-track", "--map", str(map_dir), "--data", str(video), *args, "--config", str(config),
+                 "--report", str(out)]) == 0
+    doc = json.loads((out / "bench_refine-vs-track.json").read_text())
+    settings = doc["settings"]
+    assert settings["tracker"]["gate_translation_m"] == 2.5 and settings["tracker"]["height_prior_m"] == 0.4
+    assert settings["autopilot"]["attitude_noise_deg"] > 0 and any("simulated from the true poses" in n for n in doc["notes"])
+    assert doc["track"]["accepted"] == 3 and doc["track"]["translation_m"]["max"] < 0.5
+
+
+def test_a_daemon_config_excludes_the_tracker_flags(scene, tmp_path, capsys):
+    map_dir, video = scene
+    config = tmp_path / "daemon.toml"
+    _daemon_config(config, map_dir)
+    argv = ["bench", "refine-vs-track", "--map", str(map_dir), "--data", str(video), "--config", str(config)]
+    assert main([*argv, "--track-levels", "3"]) == 2
+    assert "not with --config" in capsys.readouterr().err
+    config.write_text("[localiser]\n")
+    assert main(argv) == 2
+    assert f"--config {config}" in capsys.readouterr().err

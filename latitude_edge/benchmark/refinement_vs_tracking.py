@@ -8,9 +8,14 @@ one seed per frame, also seeding the pixel sampling).
 (b) *Tracking*: a :class:`~latitude_edge.tracking.Tracker` starts on the first frame at its true
 pose (``track_start="truth"``) or at that frame's refined pose (``"refined"``), its keyframe
 rendered through the map there (:func:`~latitude_edge.tracking.render_keyframe`) with the
-appearance the first frame's refinement ended with (as the daemon would after a global fix: the
-affine exposure of the aligner cannot absorb a wrong appearance), and then tracks every following frame from the previous
-estimate (motion model), frames stamped ``frame_interval_us`` apart. Keyframe renders (the
+appearance of a fix (as the daemon would after a global fix: the affine exposure of the aligner
+cannot absorb a wrong appearance): for ``"refined"`` the first frame's refinement's, for
+``"truth"`` that of a refinement of the first frame started at its true pose (a converged fix;
+the perturbed start's may have diverged). It then tracks every following frame from the previous
+estimate (motion model), frames stamped ``frame_interval_us`` apart. With ``autopilot``
+(:class:`~.autopilot_feed.TrackAutopilot`) the motion model gets the autopilot's ATTITUDE and
+LOCAL_POSITION_NED simulated from the true poses with the demo emulator's errors, as the daemon
+always has them (tilt, rotation and height priors, delta odometry); without, constant velocity. Keyframe renders (the
 start and the inline renewals) are timed and counted apart from the per-frame tracking time.
 A failed frame leaves the tracker as it was (as in the daemon) and is counted with its reasons.
 
@@ -43,6 +48,7 @@ from ..nerf.renderer import MapRenderer
 from ..refine import RefineConfig, method_config, pose_errors, preset, refine_pose
 from ..tracking import Keyframe, Tracker, TrackerConfig, render_keyframe
 from ..tracking.pyramid import Pyramid
+from .autopilot_feed import TrackAutopilot
 from .flops import PASSES_AUTOGRAD, FieldEvaluationCounter, refinement_cost, tracked_frame_flops
 
 TRACK_STARTS = ("truth", "refined")
@@ -52,7 +58,8 @@ TRACK_STARTS = ("truth", "refined")
 class RefineVsTrackSettings:
     """What to run: the first ``frames`` frames (>= 2), the refinement ``refine`` config (its
     seed is replaced by ``seed + frame index``), the start error of the refinement, the
-    ``tracker`` config, how the tracker starts (:data:`TRACK_STARTS`) and the frame spacing."""
+    ``tracker`` config, how the tracker starts (:data:`TRACK_STARTS`), the frame spacing and the
+    simulated ``autopilot`` (``None``: none)."""
 
     frames: int = 5
     refine: RefineConfig = field(default_factory=lambda: preset("edge"))
@@ -62,6 +69,7 @@ class RefineVsTrackSettings:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     track_start: str = "truth"
     frame_interval_us: int = 100_000
+    autopilot: TrackAutopilot | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.frames, bool) or not isinstance(self.frames, int) or self.frames < 2:
@@ -113,8 +121,14 @@ def run_refine_vs_track(dataset: Dataset, renderer: MapRenderer, split: str, set
     images, camera = frame_images(dataset, records)
     truths = [r.c2w_metric for r in records]
     refined = _refine_frames(renderer, camera, images, records, truths, settings, out)
-    start = truths[0] if settings.track_start == "truth" else refined[0]["c2w_final"]
-    appearance = _appearance(refined[0]["appearance"])
+    if settings.track_start == "truth":
+        start, fix = truths[0], refine_pose(images[0], camera, truths[0], renderer, method_config(OURS, settings.refine))
+        track_appearance = fix.appearance
+        print(f"bench track: appearance from a refinement of frame 0 started at its true pose "
+              f"(ended {pose_errors(fix.c2w, truths[0])[0]:.3f} m off)", file=out, flush=True)
+    else:
+        start, track_appearance = refined[0]["c2w_final"], refined[0]["appearance"]
+    appearance = _appearance(track_appearance)
     tracked, source, start_s = _track_frames(renderer, camera, images, truths, start, appearance, settings, out)
     rows = [{"name": r.name, "refine": {k: v for k, v in a.items() if k not in ("c2w_final", "appearance")}, "track": b}
             for r, a, b in zip(records, refined, [None] + tracked)]
@@ -125,11 +139,13 @@ def run_refine_vs_track(dataset: Dataset, renderer: MapRenderer, split: str, set
             "speed_ratio": {"per_frame": refine_summary["seconds_mean"] / track_summary["seconds_mean"],
                             "with_renewals": refine_summary["seconds_mean"] / track_summary["seconds_with_renewals_mean"]},
             "paper_cost": _paper_cost(renderer, refine_summary["achieved_gflops"]),
-            "motion": motion, "track_appearance": refined[0]["appearance"], "camera": f"{camera.width}x{camera.height}",
+            "motion": motion, "track_appearance": track_appearance, "camera": f"{camera.width}x{camera.height}",
             "settings": {"frames": len(records), "refine": settings.refine.to_dict(),
                          "start_translation_m": settings.start_translation_m, "start_rotation_deg": settings.start_rotation_deg,
                          "seed": settings.seed, "track_start": settings.track_start,
                          "frame_interval_us": settings.frame_interval_us,
+                         "autopilot": None if settings.autopilot is None else settings.autopilot.noise.to_dict(),
+                         "tracker": asdict(settings.tracker),
                          "keyframe": asdict(settings.tracker.keyframe), "align_iterations": list(settings.tracker.align.iterations)},
             "notes": _notes(tracked, motion, settings)}
 
@@ -165,15 +181,21 @@ def _track_frames(renderer: MapRenderer, camera: PinholeCamera, images: list[np.
                   start: np.ndarray, appearance: int | torch.Tensor, settings: RefineVsTrackSettings,
                   out: TextIO) -> tuple[list[dict[str, Any]], _TimedSource, float]:
     source = _TimedSource(renderer, appearance, settings.tracker)
-    tracker = Tracker(camera, source, settings.tracker)
+    times = [i * settings.frame_interval_us for i in range(len(images))]
+    autopilot = None if settings.autopilot is None else settings.autopilot.simulate(truths, times, settings.seed)
+    tracker = Tracker(camera, source, settings.tracker, None if autopilot is None else settings.autopilot.motion_model())
+    if autopilot is not None:
+        autopilot.feed(tracker.motion, 0)
     t0 = time.perf_counter()
     tracker.start(0, images[0], start)
     start_s = time.perf_counter() - t0
     rows = []
     for i in range(1, len(images)):
+        if autopilot is not None:
+            autopilot.feed(tracker.motion, i)
         keyframe, renders = tracker.keyframe, len(source.renders)
         t0 = time.perf_counter()
-        result = tracker.track(i * settings.frame_interval_us, images[i])
+        result = tracker.track(times[i], images[i])
         seconds = time.perf_counter() - t0
         render_s = sum(s for s, _, _ in source.renders[renders:])
         dt, dr = pose_errors(result.candidate_c2w, truths[i])
@@ -253,5 +275,9 @@ def _notes(tracked: list[dict[str, Any]], motion: dict[str, Any], settings: Refi
         notes.append("no frame was tracked: the frames may be too far apart for frame-to-frame tracking "
                      "(see the true motion between frames) or the map too far from the images")
     if settings.track_start == "truth":
-        notes.append("tracking started at the first frame's true pose (its refinement error is not inherited)")
+        notes.append("tracking started at the first frame's true pose (its refinement error is not inherited), with the "
+                     "appearance of a refinement started there")
+    notes.append("the tracker had the autopilot's attitude and delta odometry, simulated from the true poses with the demo "
+                 "emulator's errors" if settings.autopilot is not None else
+                 "the tracker had no autopilot samples (constant velocity, no tilt / rotation / height prior), unlike the daemon")
     return notes

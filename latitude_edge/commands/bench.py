@@ -56,6 +56,10 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "--start-rotation-deg": {"type": float, "default": 8.0, "help": "refinement start error, degrees (default 8)"},
     "--track-start": {"choices": ("truth", "refined"), "default": "truth",
                       "help": "tracker starts at the first frame's true pose (default) or its refined pose"},
+    "--config": {"type": Path, "metavar": "DAEMON_TOML",
+                 "help": "daemon config whose tracker options, mount and geo-reference the tracking runs with, fed a simulated "
+                         "autopilot (ATTITUDE + LOCAL_POSITION_NED from the true poses, the demo emulator's errors) as the "
+                         "daemon is; without it: the tracker's defaults, no autopilot"},
     "--track-levels": {"type": int, "help": "tracker pyramid levels (default: the tracker's, 4)"},
     "--track-patches": {"type": int, "help": "tracker keyframe patches (default: the tracker's, 32)"},
     "--frame-interval-ms": {"type": float, "default": 100.0, "help": "time between frames for the motion model (default 100)"},
@@ -109,6 +113,29 @@ def _prior(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def _tracking(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``tracker`` and ``autopilot`` settings of refine-vs-track: a daemon config's (``--config``,
+    renewals inline: the run times them apart), else the tracker's defaults without autopilot."""
+    if args.config is None:
+        return {"tracker": _tracker_config(args)}
+    import dataclasses
+
+    from ..benchmark.autopilot_feed import TrackAutopilot
+    from ..config import ConfigError, load_config
+    from ..pipeline.factory import config_dir
+    from ..pipeline.options import parse_options
+
+    if args.track_levels is not None or args.track_patches is not None:
+        raise UserError("--track-levels / --track-patches: not with --config (its [localiser.options.tracker] decides)")
+    try:
+        cfg = load_config(args.config)
+        options = parse_options(cfg.localiser.options, config_dir(cfg))
+    except (ConfigError, ValueError) as e:
+        raise UserError(f"--config {args.config}: {e}") from None
+    autopilot = TrackAutopilot(cfg.geo_reference.to_geo_reference().r_ned_drb, np.asarray(cfg.mount.r_body_camera, dtype=np.float64))
+    return {"tracker": dataclasses.replace(options.tracker, renew_inline=True), "autopilot": autopilot}
+
+
 def _tracker_config(args: argparse.Namespace):
     from ..tracking import AlignConfig, KeyframeConfig, TrackerConfig
 
@@ -143,8 +170,8 @@ def _refine_vs_track(args: argparse.Namespace) -> dict[str, Any]:
         dataset = load_dataset(args.data, (args.split,))
         settings = RefineVsTrackSettings(frames=args.frames, refine=_refine_config(args),
                                          start_translation_m=args.start_translation_m, start_rotation_deg=args.start_rotation_deg,
-                                         seed=args.seed, tracker=_tracker_config(args), track_start=args.track_start,
-                                         frame_interval_us=round(args.frame_interval_ms * 1000))
+                                         seed=args.seed, track_start=args.track_start,
+                                         frame_interval_us=round(args.frame_interval_ms * 1000), **_tracking(args))
         result = run_refine_vs_track(dataset, renderer, args.split, settings)
     except ValueError as e:
         raise UserError(str(e)) from None
@@ -229,7 +256,7 @@ def _all(args: argparse.Namespace) -> dict[str, Any]:
 
 _PRIOR_OPTIONS = ("--model", "--threads", "--frame-size", "--runs", "--warmup", "--seed")
 _RVT_OPTIONS = ("--map", "--data", "--split", "--frames", "--preset", "--steps", "--start-translation-m",
-                "--start-rotation-deg", "--track-start", "--track-levels", "--track-patches", "--frame-interval-ms",
+                "--start-rotation-deg", "--track-start", "--config", "--track-levels", "--track-patches", "--frame-interval-ms",
                 "--threads", "--seed")
 _FLOPS_OPTIONS = ("--map", "--refine-vs-track", "--matmul-seconds", "--threads", "--seed")
 

@@ -19,7 +19,7 @@ from .map_view import MapView
 from .options import WHERE, PipelineOptions, parse_options
 
 
-def _config_dir(cfg: DaemonConfig) -> Path:
+def config_dir(cfg: DaemonConfig) -> Path:
     """Where relative option paths resolve from: the config file's directory (else the cwd)."""
     source = Path(cfg.source)
     return source.resolve().parent if source.is_file() else Path.cwd()
@@ -63,7 +63,7 @@ def build_localiser(cfg: DaemonConfig) -> PipelineLocaliser:
     thread count (process-wide) and build the pipeline. Raises ``ValueError`` naming the config
     file and the key (a ``TilePackError`` / ``PriorContractError`` naming the file)."""
     try:
-        options = parse_options(cfg.localiser.options, _config_dir(cfg))
+        options = parse_options(cfg.localiser.options, config_dir(cfg))
         store = TileStore(options.map_dir, options.tile_cache_bytes)
         _check_geo(cfg.geo_reference.to_geo_reference(), store.description.geo, options.map_dir)
         _check_appearance(options, store)
