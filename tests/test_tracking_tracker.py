@@ -151,3 +151,30 @@ def test_the_autopilot_height_increment_is_a_height_prior(monkeypatch):
     down = tracker.motion.r_ned_drb[2]
     assert prior.sigma_m == 0.25 and np.array_equal(prior.down_map, down)
     assert prior.height_m == pytest.approx(float(down @ out.prediction.c2w[:, 3]))
+
+
+@pytest.mark.parametrize("autopilot_moves, ok", [(True, True), (False, False)])
+def test_a_track_that_slides_away_from_the_odometry_fails(autopilot_moves, ok):
+    """The frames move 0.9 m each. When the autopilot's LOCAL_POSITION_NED agrees, the window
+    check passes; when it says the vehicle hovers, two frames (1.8 m) later the track's motion
+    disagrees with it by more than odometry_gate_m: an ``odometry`` failure, not a pose."""
+    config = replace(CONFIG, odometry_window_s=0.3, odometry_gate_m=1.0, odometry_gate_fraction=0.0,
+                     gate_translation_m=5.0, height_prior_m=50.0)
+    import torch
+
+    from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
+    from latitude_edge.geometry import matrix_to_euler321
+    from latitude_edge.tracking.motion_model import MotionModel
+
+    mount = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    motion = MotionModel(R_NED_DRB_SOUTH_BACK, mount)
+    for k in range(4):  # the autopilot's ATTITUDE (true) and LOCAL_POSITION_NED (true, or hovering)
+        c2w = pose(k)
+        motion.add_attitude(k * FRAME_US, *matrix_to_euler321(torch.from_numpy(R_NED_DRB_SOUTH_BACK @ c2w[:, :3] @ mount.T)).tolist())
+        motion.add_local_position(k * FRAME_US, *(R_NED_DRB_SOUTH_BACK @ pose(k if autopilot_moves else 0)[:, 3]))
+    tracker = Tracker(CAMERA, ray_source(config.keyframe), config, motion)
+    tracker.start(0, frame(0)[0], pose(0))
+    first = tracker.track(FRAME_US, frame(1)[0])
+    assert first.ok  # a young window: not checked yet
+    second = tracker.track(2 * FRAME_US, frame(2)[0])
+    assert second.ok is ok and (("odometry" in second.failures) is not ok), second.failures

@@ -16,7 +16,15 @@ Quality gate (any failing check fails the frame):
 - ``uncertain``: largest pose standard deviation above ``max_sigma_m`` / ``max_sigma_deg``;
 - ``exposure``: gain ``a`` outside ``gain_range`` (a flat frame is explained by a -> 0);
 - ``prior``: the pose disagrees with the motion-model prediction by more than
-  ``gate_translation_m`` / ``gate_rotation_deg`` (a jump is a relocalisation, not tracking).
+  ``gate_translation_m`` / ``gate_rotation_deg`` (a jump is a relocalisation, not tracking);
+- ``odometry``: over the last ``odometry_window_s``, the track's motion disagrees with the
+  autopilot's increments (the oldest accepted pose of the window carried to the frame by
+  :meth:`MotionModel.carry`) by more than ``odometry_gate_m`` plus ``odometry_gate_fraction`` of
+  the distance flown, or ``odometry_gate_deg``. The prior check is frame to frame, and each
+  prediction starts from the last accepted pose: on a blurry map the fit can slide 0.3-2 m and
+  0.3 deg a frame, every frame the same way, while each frame passes; the autopilot's flow
+  odometry and gyro over a few seconds are far better than that. Checked once the window holds
+  a third of its span (a track just started or relocated is young); without increments, never.
 
 Covariances are the aligner's Gauss-Newton ones times ``covariance_inflation``: pixel errors
 are not independent (a patch shares its render error, neighbouring pixels their blur), so the
@@ -59,6 +67,7 @@ cores) and hand back with :meth:`Tracker.set_keyframe`.
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -106,6 +115,10 @@ class TrackerConfig:
     rotation_prior_deg: float = 1.0
     height_prior_m: float = 0.3
     relocate_radius_m: float = 3.0
+    odometry_window_s: float = 4.0
+    odometry_gate_m: float = 1.5
+    odometry_gate_fraction: float = 0.05
+    odometry_gate_deg: float = 2.0
     relocate_spacing_m: float = 1.5
     renew_inline: bool = True
 
@@ -115,11 +128,12 @@ class TrackerConfig:
                              f"got {len(self.align.iterations)}")
         for name in ("renew_translation_m", "renew_rotation_deg", "renew_rms_growth", "max_rms", "max_condition",
                      "max_sigma_m", "max_sigma_deg", "gate_translation_m", "gate_rotation_deg", "covariance_inflation",
-                     "gravity_sigma_deg", "rotation_prior_deg", "height_prior_m", "relocate_spacing_m"):
+                     "gravity_sigma_deg", "rotation_prior_deg", "height_prior_m", "relocate_spacing_m",
+                     "odometry_window_s", "odometry_gate_m", "odometry_gate_deg"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ValueError(f"tracker.{name}: expected a positive number, got {v!r}")
-        for name in ("renew_visible_fraction", "min_inlier_fraction"):
+        for name in ("renew_visible_fraction", "min_inlier_fraction", "odometry_gate_fraction"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0 <= v <= 1):
                 raise ValueError(f"tracker.{name}: expected a fraction in [0, 1], got {v!r}")
@@ -200,6 +214,7 @@ class Tracker:
         self.request: KeyframeRequest | None = None
         self.exposure = (1.0, 0.0)
         self._baseline_rms: float | None = None
+        self._history: deque[tuple[int, np.ndarray]] = deque()  # accepted (t_us, c2w) of the odometry window
 
     @property
     def active(self) -> bool:
@@ -227,6 +242,7 @@ class Tracker:
         pyramid = self.pyramid(image)
         self.motion.reset()
         self.motion.add_estimate(t_us, pose)
+        self._history = deque([(t_us, pose)])
         self.exposure = (float(exposure[0]), float(exposure[1]))
         self.set_keyframe(self.source(self.camera, pose, pyramid))
         return self.keyframe
@@ -264,6 +280,7 @@ class Tracker:
             raise RuntimeError("tracker: call start() with a global fix before relocate()")
         t0 = time.perf_counter()
         self.set_keyframe(keyframe)
+        self._history.clear()  # the relocated pose starts a new odometry window
         gravity = gravity_prior(self.motion, self.config, t_us)
         radius = self.config.relocate_radius_m
         candidates = []
@@ -298,10 +315,11 @@ class Tracker:
         t1 = time.perf_counter()
         cov_cam = cfg.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
         cov_map = camera_to_map(cov_cam, result.c2w)
-        failures = self._gate(result, cov_cam, prediction, search_m)
+        failures = self._gate(result, cov_cam, prediction, search_m) + self._odometry_gate(t_us, result.c2w)
         renewed = requested = False
         if not failures:
             self.motion.add_estimate(t_us, result.c2w)
+            self._history.append((t_us, result.c2w))
             self.exposure = result.exposure
             if self._baseline_rms is None:
                 self._baseline_rms = result.rms
@@ -335,6 +353,25 @@ class Tracker:
         if moved_m > cfg.gate_translation_m + search_m or turned_deg > cfg.gate_rotation_deg:
             failures.append("prior")
         return tuple(failures)
+
+    def _odometry_gate(self, t_us: int, c2w: np.ndarray) -> tuple[str, ...]:
+        """``("odometry",)`` when ``c2w`` at ``t_us`` disagrees with the window's oldest accepted
+        pose carried by the autopilot's increments (see the module docstring), else ``()``."""
+        cfg, history = self.config, self._history
+        window_us = cfg.odometry_window_s * 1e6
+        while len(history) > 1 and t_us - history[1][0] >= window_us:
+            history.popleft()
+        if not history or t_us - history[0][0] < window_us / 3:
+            return ()
+        t_ref, c2w_ref = history[0]
+        carried = self.motion.carry(t_ref, c2w_ref, t_us)
+        if carried is None:
+            return ()
+        moved_m, turned_deg = pose_difference(c2w, carried)
+        flown_m = float(np.linalg.norm(carried[:, 3] - c2w_ref[:, 3]))
+        if moved_m > cfg.odometry_gate_m + cfg.odometry_gate_fraction * flown_m or turned_deg > cfg.odometry_gate_deg:
+            return ("odometry",)
+        return ()
 
     def _needs_renewal(self, result: AlignResult) -> bool:
         cfg = self.config

@@ -100,17 +100,16 @@ def test_demo_plumbing_with_a_localiser_that_never_fixes(tmp_path: Path) -> None
 
 
 #: The CI flight: the first 140 s of the demo mission (the ci mission's minute is shorter than a
-#: global fix on two shared cores), on the demo assets with a CI refinement budget: the edge
-#: preset's 300 steps (64 + 64 samples from step 150) took 60-125 s per fix here, which leaves a
-#: 3-minute test no time to track; 120 steps (the last 40 precise) take about a third of that.
+#: global fix on two shared cores), on the demo assets as they are.
 CI_FLIGHT = ("--mission", "demo", "--duration", "140")
-CI_REFINE = {"steps": 120, "min_steps": 80, "precise_from_step": 80}
-#: Rule 9 (a gap > 200 ms): on two cores shared with the simulator's camera renderer the daemon
-#: drops frames (latest-frame intake) and a failed frame is not sent (rule 18), so short gaps
-#: occur; what the test bounds is the silence after the first fix (MAX_SILENT_FRACTION of that
-#: time in gaps, none longer than MAX_GAP_S: a relock costs about a second, a lost track tens).
+#: Rule 9 (a gap > 200 ms): on two cores shared with the simulator's camera renderer the camera
+#: skips ticks (29 % of them in a run beside another job) and the daemon drops frames
+#: (latest-frame intake); a failed frame is not sent (rule 18). So short gaps occur; what the
+#: test bounds is the silence after the first fix: no gap longer than MAX_GAP_S (a relock costs
+#: about a second, a lost track and its global fix tens), at most MAX_SILENT_FRACTION of the time
+#: in gaps (quiet runs: 14-17 %; 23 % beside another job).
 TOLERATED_RULES = {"9"}
-MAX_SILENT_FRACTION = 0.2
+MAX_SILENT_FRACTION = 0.35
 MAX_GAP_S = 5.0
 
 
@@ -124,29 +123,10 @@ def _silence_after_first_fix(report: dict) -> tuple[float, float]:
     return silent / span, max(gaps)
 
 
-def _ci_assets(demo_assets: Path, root: Path) -> Path:
-    """The demo assets with the CI refinement budget: map and regressor linked, config rewritten."""
-    import tomllib
-
-    from latitude_edge.sim.demo_assets import asset_files
-
-    assets = root / "assets"
-    assets.mkdir()
-    table = tomllib.loads((demo_assets / ASSETS_CONFIG).read_text())
-    options = table["localiser"]["options"]
-    for key in ("map", "regressor"):
-        (assets / options[key]).symlink_to((demo_assets / options[key]).resolve())
-    assert "refine" not in options, "the demo config overrides the refinement itself: merge CI_REFINE into it"
-    options["refine"] = CI_REFINE
-    (assets / ASSETS_CONFIG).write_text(toml_text(table))
-    write_manifest(assets, asset_files(assets, options))
-    return assets
-
-
 @pytest.mark.slow
 def test_ci_flight_with_the_demo_assets(demo_assets: Path, tmp_path: Path) -> None:
     out = tmp_path / "ci"
-    run = _demo("--assets", str(_ci_assets(demo_assets, tmp_path)), *CI_FLIGHT, "--report", str(out), timeout_s=175)
+    run = _demo("--assets", str(demo_assets), *CI_FLIGHT, "--report", str(out), timeout_s=175)
     assert run.returncode == 0, run.stderr[-3000:]
     report = json.loads((out / "report.json").read_text())
     s = report["summary"]
