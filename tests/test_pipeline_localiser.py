@@ -363,3 +363,22 @@ def test_without_odometry_a_failing_track_is_dropped_at_once(scene):
         assert not localiser.tracking and "relocked" not in localiser.status()["counters"]
     finally:
         localiser.close()
+
+
+def test_without_an_anchor_a_refix_starts_from_the_autopilots_own_pose(scene):
+    """After a fix, the autopilot fuses our poses in the map's frame: when the dropped track's
+    anchor cannot be used (here anchor_max_age_s = 0), the next fix starts from the autopilot's
+    absolute ATTITUDE + LOCAL_POSITION_NED, not from the regressor (2.9 m off by construction)."""
+    localiser = build_localiser(scene.config(anchor_max_age_s=0.0))
+    try:
+        ctl = control()
+        _stream_autopilot(localiser, scene, range(6))
+        assert localiser.process(frame(image_at(PATH[0]), 0), ctl).kind is FixKind.GLOBAL
+        localiser.reset()
+        refix = localiser.process(frame(image_at(PATH[4]), 4), ctl)
+        assert refix is not None and refix.kind is FixKind.GLOBAL
+        counters = localiser.status()["counters"]
+        assert counters["fix_from_autopilot"] == 1 and "fix_from_odometry" not in counters
+        assert pose_error(refix.prior_c2w, PATH[4])[0] < 0.05 and pose_error(refix.c2w, PATH[4])[0] < 0.3
+    finally:
+        localiser.close()

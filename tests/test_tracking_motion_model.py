@@ -190,3 +190,16 @@ def test_carry_uses_the_autopilot_increments_alone():
         model.add_local_position(t, *_autopilot_position(c2w))
     np.testing.assert_allclose(model.carry(300_000, manoeuvre(300_000), 1_700_000), manoeuvre(1_700_000), atol=0.05)
     assert model.last is None  # carrying touches no estimate
+
+
+def test_the_autopilots_absolute_pose_through_the_mount():
+    model = MotionModel(r_body_camera=R_BODY_CAMERA)
+    assert model.autopilot_c2w(1_000_000) is None  # no samples
+    for t in (900_000, 1_100_000):
+        c2w = constant_velocity(t)
+        model.add_attitude(t, *_ned_body(c2w))
+        model.add_local_position(t, *(R_NED_DRB_SOUTH_BACK @ c2w[:, 3]))
+    np.testing.assert_allclose(model.autopilot_c2w(1_100_000), constant_velocity(1_100_000), atol=1e-9)
+    mid = model.autopilot_c2w(1_000_000)  # interpolated: position linear, rotation geodesic
+    np.testing.assert_allclose(mid[:, 3], 0.5 * (constant_velocity(900_000)[:, 3] + constant_velocity(1_100_000)[:, 3]), atol=1e-9)
+    assert model.autopilot_c2w(5_000_000) is None  # beyond the samples

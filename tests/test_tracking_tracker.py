@@ -178,3 +178,13 @@ def test_a_track_that_slides_away_from_the_odometry_fails(autopilot_moves, ok):
     assert first.ok  # a young window: not checked yet
     second = tracker.track(2 * FRAME_US, frame(2)[0])
     assert second.ok is ok and (("odometry" in second.failures) is not ok), second.failures
+
+
+def test_rewind_restarts_the_motion_model_from_the_odometry_windows_oldest_pose():
+    tracker = _tracker(replace(CONFIG, odometry_window_s=0.15))
+    for k in (1, 2, 3):
+        assert tracker.track(k * FRAME_US, frame(k)[0]).ok
+    tracker.rewind()  # at frame 3 the window's reference is the youngest pose at least 0.15 s old: frame 1
+    t_us, c2w = tracker.motion.last
+    assert t_us == FRAME_US and pose_difference(c2w, pose(1))[0] < 0.25
+    assert tracker.predict(4 * FRAME_US).translation == SOURCE_HOLD  # one estimate left: held

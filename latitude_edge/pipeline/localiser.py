@@ -10,7 +10,11 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   ``anchor_max_age_s``: it is metres off where a regressor is tens, and on a blurry map a
   refinement started at the wrong place can settle there with residuals that pass every gate.
   With a launch point configured (``launch``), it is the start of the first fix instead of the
-  regressor (counter ``fix_from_launch``), until a fix was made. A fix that fails its own checks or the daemon's gate
+  regressor (counter ``fix_from_launch``), until a fix was made. Without either, once a fix was
+  made, the autopilot's own absolute pose (ATTITUDE + LOCAL_POSITION_NED: it fuses our poses,
+  with the map's geo-reference as its origin, so its frame is the map's up to its dead
+  reckoning) is the start (counter ``fix_from_autopilot``): e.g. when the autopilot's estimate
+  was reset across the gap, so no increment carries the anchor. The regressor comes last. A fix that fails its own checks or the daemon's gate
   (:func:`latitude_edge.daemon.quality.check` without the motion check, so the track never
   starts from a fix the daemon would refuse) gives ``None``; otherwise the tracker starts at
   it and the result is ``FixKind.GLOBAL`` with ``prior_c2w`` = the regressor's pose. A fix
@@ -31,8 +35,9 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   as a right one on a blurry map. During the fix the autopilot samples keep flowing into the
   motion model (drained at every refinement step).
 - *Relocking* (after ``failures_before_relocalise`` tracking failures in a row, once the track
-  has a verified pose): the next frame is caught up as above from the last verified pose
-  instead of dropping the track (counter ``relocked``, event ``track_relock``); a failed relock
+  has a verified pose): the next frame is caught up as above from the oldest verified pose of
+  the tracker's odometry window (:meth:`Tracker.rewind`: the last ones may have slid) instead
+  of dropping the track (counter ``relocked``, event ``track_relock``); a failed relock
   tries again on the next frame, ``relock_attempts`` times in a row, then the track is dropped
   (at once without the autopilot's increments up to the failed frame).
   A lost keyframe (renewal late, view left behind) costs a keyframe render this way, not a
@@ -264,6 +269,8 @@ class PipelineLocaliser:
             elif self._launch is not None:
                 prior_c2w = self._launch.predict(frame.image).c2w_metric
                 self._count("fix_from_launch")
+            elif (prior_c2w := self._autopilot_pose(frame.capture_usec)) is not None:
+                self._count("fix_from_autopilot")
             else:
                 prior_c2w = self.prior.predict(frame.image).c2w_metric
             t1 = time.perf_counter()
@@ -306,6 +313,14 @@ class PipelineLocaliser:
             return None
         self._feed.drain(self.motion)
         return self.motion.carry(t_anchor, c2w, t_us)
+
+    def _autopilot_pose(self, t_us: int) -> np.ndarray | None:
+        """The autopilot's own pose estimate at ``t_us`` as a fix's start, once this process made
+        a fix (the autopilot then fuses our poses, in the map's frame), else ``None``."""
+        if not self.options.use_autopilot or not self._counters_copy().get("global_fixes"):
+            return None
+        self._feed.drain(self.motion)
+        return self.motion.autopilot_c2w(t_us)
 
     def _gravity(self, t_us: int):
         """The tilt prior at ``t_us`` from the autopilot samples that have arrived by now."""
@@ -365,6 +380,7 @@ class PipelineLocaliser:
         self._failures += 1
         self._fail(reason, "+".join(failures) + detail)
         if self._relocking or self._failures >= self.options.failures_before_relocalise:
+            self._tracker.rewind()  # relock (or anchor the next fix) from the pose the odometry checked longest
             if self._verified and self._relocks_left > 0 and self._odometry_covers(self._last_usec):
                 self._relocks_left -= 1
                 self._relocking = True

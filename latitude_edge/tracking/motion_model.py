@@ -276,6 +276,18 @@ class MotionModel:
             trans, trans_src = trans_ap, SOURCE_POSITION
         return Prediction(t, np.concatenate([rot, trans[:, None]], 1), rot_src, trans_src)
 
+    def autopilot_c2w(self, t_us: int) -> np.ndarray | None:
+        """The camera pose (3, 4) metric DRB at ``t_us`` from the autopilot's *absolute* ATTITUDE
+        and LOCAL_POSITION_NED (through the mount; the lever arm ignored), or ``None`` without
+        both there. Only meaningful once the autopilot's frame is the map's (it fuses our poses
+        with the map's geo-reference as its origin); the motion model itself uses increments only."""
+        t = _check_time(t_us, "autopilot pose t_us")
+        att = self._attitude.at(t, self.tolerance_us, self.extrapolate_us) if self.r_body_camera is not None else None
+        pos = self._position.at(t, self.tolerance_us, self.extrapolate_us)
+        if att is None or pos is None:
+            return None
+        return np.concatenate([self.r_ned_drb.T @ att @ self.r_body_camera, (self.r_ned_drb.T @ pos)[:, None]], 1)
+
     def carry(self, t_from: int, c2w: np.ndarray, t_to: int) -> np.ndarray | None:
         """``c2w`` (3, 4) metric DRB at ``t_from`` carried to ``t_to`` by the autopilot's attitude
         and position increments alone (e.g. the last tracked pose to a relocalisation's frame),

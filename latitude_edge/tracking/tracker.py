@@ -247,6 +247,17 @@ class Tracker:
         self.set_keyframe(self.source(self.camera, pose, pyramid))
         return self.keyframe
 
+    def rewind(self) -> None:
+        """Restart the motion model from the oldest accepted pose of the odometry window (the
+        one the autopilot's increments have checked the longest), forgetting those after it:
+        a relocation then searches around that pose carried to the frame, not around the last
+        pose of a track that may have slid."""
+        if self._history:
+            t_us, c2w = self._history[0]
+            self.motion.reset()
+            self.motion.add_estimate(t_us, c2w)
+            self._history = deque([(t_us, c2w)])
+
     def predict(self, t_us: int) -> Prediction:
         """The motion model's pose at ``t_us`` (after the last accepted frame; ``ValueError`` otherwise)."""
         last_t = self.motion.last[0] if self.motion.last else -1
