@@ -301,9 +301,9 @@ def test_a_relocalisation_after_a_verified_track_starts_from_the_odometry(scene)
         localiser.close()
 
 
-def _stream_autopilot(localiser, scene, frames) -> None:
+def _stream_autopilot(localiser, scene, frames, offset_ned_m=(0.0, 0.0, 0.0)) -> None:
     """Feed ``localiser`` the autopilot's ATTITUDE and LOCAL_POSITION_NED (exact, the map's
-    origin and heading) at the times of the PATH frames ``frames``."""
+    origin and heading, positions moved by ``offset_ned_m``) at the times of the PATH frames ``frames``."""
     from types import SimpleNamespace
 
     import torch
@@ -317,7 +317,7 @@ def _stream_autopilot(localiser, scene, frames) -> None:
     yaw_rate = np.radians(0.5) / (FRAME_US * 1e-6)  # the path turns 0.5 degrees a frame
     for k in frames:
         t_us = frame(image_at(PATH[k]), k).capture_usec
-        ned = R_NED_DRB_SOUTH_BACK @ PATH[k][:, 3]
+        ned = R_NED_DRB_SOUTH_BACK @ PATH[k][:, 3] + np.asarray(offset_ned_m)
         rpy = matrix_to_euler321(torch.from_numpy(R_NED_DRB_SOUTH_BACK @ PATH[k][:, :3] @ r_body_camera.T)).numpy()
         localiser.on_mavlink_message("ATTITUDE", SimpleNamespace(roll=rpy[0], pitch=rpy[1], yaw=rpy[2], yawspeed=yaw_rate,
                                                                  time_boot_ms=t_us // 1000), t_us)
@@ -380,5 +380,27 @@ def test_without_an_anchor_a_refix_starts_from_the_autopilots_own_pose(scene):
         counters = localiser.status()["counters"]
         assert counters["fix_from_autopilot"] == 1 and "fix_from_odometry" not in counters
         assert pose_error(refix.prior_c2w, PATH[4])[0] < 0.05 and pose_error(refix.c2w, PATH[4])[0] < 0.3
+    finally:
+        localiser.close()
+
+
+def test_across_a_reset_of_the_autopilots_estimate_a_relock_coasts_on_constant_velocity(scene):
+    """The autopilot's position jumps 10 m after frame 2 (its estimate reset, e.g. snapped to our
+    first pose): no increment spans the gap, so after two garbage frames the relock starts from
+    the constant-velocity prediction of frames 1-2 (150 ms on) and is verified on frame 4."""
+    localiser = build_localiser(scene.config())
+    try:
+        ctl = control()
+        _stream_autopilot(localiser, scene, range(3))
+        assert localiser.process(frame(image_at(PATH[0]), 0), ctl).kind is FixKind.GLOBAL
+        for k in (1, 2):
+            assert localiser.process(frame(image_at(PATH[k]), k), ctl).kind is FixKind.TRACK
+        _stream_autopilot(localiser, scene, range(3, 8), offset_ned_m=(10.0, 0.0, 0.0))
+        assert localiser.process(frame(garbage_image(1), 2.5), ctl) is None
+        assert localiser.process(frame(garbage_image(2), 3.0), ctl) is None
+        assert localiser.tracking and localiser.motion.autopilot_resets == 1
+        relocked = localiser.process(frame(image_at(PATH[4]), 4), ctl)
+        assert relocked is not None and relocked.kind is FixKind.TRACK, localiser.status()["last_failure"]
+        assert pose_error(relocked.c2w, PATH[4])[0] < 0.5 and localiser.status()["counters"]["relocked"] == 1
     finally:
         localiser.close()

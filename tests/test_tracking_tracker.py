@@ -181,10 +181,25 @@ def test_a_track_that_slides_away_from_the_odometry_fails(autopilot_moves, ok):
 
 
 def test_rewind_restarts_the_motion_model_from_the_odometry_windows_oldest_pose():
-    tracker = _tracker(replace(CONFIG, odometry_window_s=0.15))
+    """Only where the autopilot's increments carry that pose: without them the track is left alone."""
+    import torch
+
+    from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
+    from latitude_edge.geometry import matrix_to_euler321
+    from latitude_edge.tracking.motion_model import MotionModel
+
+    mount = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    config = replace(CONFIG, odometry_window_s=0.15)
+    tracker = Tracker(CAMERA, ray_source(config.keyframe), config, MotionModel(R_NED_DRB_SOUTH_BACK, mount))
+    tracker.start(0, frame(0)[0], pose(0))
     for k in (1, 2, 3):
         assert tracker.track(k * FRAME_US, frame(k)[0]).ok
-    tracker.rewind()  # at frame 3 the window's reference is the youngest pose at least 0.15 s old: frame 1
+    assert not tracker.rewind(4 * FRAME_US) and tracker.motion.last[0] == 3 * FRAME_US  # no autopilot samples
+    for k in range(5):
+        c2w = pose(k)
+        tracker.motion.add_attitude(k * FRAME_US, *matrix_to_euler321(torch.from_numpy(R_NED_DRB_SOUTH_BACK @ c2w[:, :3] @ mount.T)).tolist())
+        tracker.motion.add_local_position(k * FRAME_US, *(R_NED_DRB_SOUTH_BACK @ c2w[:, 3]))
+    assert tracker.rewind(4 * FRAME_US)  # at frame 3 the window's reference is the youngest pose >= 0.15 s old: frame 1
     t_us, c2w = tracker.motion.last
     assert t_us == FRAME_US and pose_difference(c2w, pose(1))[0] < 0.25
-    assert tracker.predict(4 * FRAME_US).translation == SOURCE_HOLD  # one estimate left: held
+    assert tracker.predict(4 * FRAME_US).translation == SOURCE_POSITION

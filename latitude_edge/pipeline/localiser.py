@@ -38,8 +38,11 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   has a verified pose): the next frame is caught up as above from the oldest verified pose of
   the tracker's odometry window (:meth:`Tracker.rewind`: the last ones may have slid) instead
   of dropping the track (counter ``relocked``, event ``track_relock``); a failed relock
-  tries again on the next frame, ``relock_attempts`` times in a row, then the track is dropped
-  (at once without the autopilot's increments up to the failed frame).
+  tries again on the next frame, ``relock_attempts`` times in a row, then the track is dropped.
+  When the autopilot's estimate was reset since the last verified pose (e.g. when it first fuses
+  our pose), so no increment spans the gap, a relock starts from the constant-velocity
+  prediction within ``_RELOCK_COAST_US`` of that pose; otherwise, without increments, the track
+  is dropped at once.
   A lost keyframe (renewal late, view left behind) costs a keyframe render this way, not a
   global fix of tens of seconds; the pose is verified on the frame as every tracked one.
 - *Tracking*: motion-model prediction (constant velocity, refined by the autopilot's ATTITUDE /
@@ -86,7 +89,7 @@ from ..daemon.quality import check
 from ..maps.tile_pack import TilePackError
 from ..prior import PriorEstimate, prepare_image
 from ..tracking import Keyframe, MotionModel, Pyramid, Tracker, gravity_prior
-from ..tracking.motion_model import SOURCE_POSITION
+from ..tracking.motion_model import SOURCE_POSITION, SOURCE_VELOCITY
 from ..tracking.tracker import pose_difference
 from .autopilot import AutopilotFeed
 from .global_fix import FixRejected, GlobalFix, global_fix
@@ -97,6 +100,11 @@ from .options import PipelineOptions
 
 #: The most a keyframe renewal is rendered ahead of its request (microseconds of flight).
 _MAX_RENEWAL_LEAD_US = 2_000_000
+#: How long after the last verified pose a relock may start from the constant-velocity
+#: prediction when the autopilot's increments do not cover the gap (e.g. across the reset of its
+#: estimate when it first fuses our pose): about a second of steady flight extrapolates to well
+#: inside the relocation's search radius.
+_RELOCK_COAST_US = 1_500_000
 
 
 class PriorSource(Protocol):
@@ -139,6 +147,7 @@ class PipelineLocaliser:
         self._fresh_fix = False  # the next frame is the first after a global fix
         self._relocking = False  # the next frame is relocated from the last verified pose (a relock)
         self._relocks_left = options.relock_attempts
+        self._resets_when_verified = 0  # the motion model's autopilot reset count at the last verified pose
         self._verified = False  # the current track has a pose verified by tracking (not just its fix)
         self._anchor: tuple[int, np.ndarray] | None = None  # the last verified pose of a dropped track
         self._renewal_requested_us = 0  # capture time of the frame that asked for the pending keyframe
@@ -342,8 +351,8 @@ class PipelineLocaliser:
         """The first frame after a slow fix, or a relock's frame (see the module docstring)."""
         tracker = self._tracker
         prediction = tracker.predict(frame.capture_usec)
-        if prediction.translation != SOURCE_POSITION:  # held or extrapolated over the gap: nothing to verify against
-            return self._tracking_failed("catch_up", ("no_odometry",))
+        if not (prediction.translation == SOURCE_POSITION or (self._relocking and self._can_coast(prediction))):
+            return self._tracking_failed("catch_up", ("no_odometry",))  # held or extrapolated too far: nothing to verify against
         pyramid = tracker.pyramid(frame.image)
         try:
             keyframe = self._render(tracker.camera, prediction.c2w, pyramid, self._fix.appearance, _poller(control))
@@ -367,11 +376,22 @@ class PipelineLocaliser:
         self._verified = True
         self._failures = 0
         self._relocks_left = self.options.relock_attempts
+        self._resets_when_verified = self.motion.autopilot_resets
 
-    def _odometry_covers(self, t_us: int) -> bool:
-        """Whether the autopilot's increments carry the track's last verified pose to ``t_us``."""
+    def _can_coast(self, prediction) -> bool:
+        """Whether a relock may start from ``prediction`` without the autopilot's increments
+        because its estimate was reset since the last verified pose: a constant-velocity
+        prediction at most ``_RELOCK_COAST_US`` after that pose."""
         last = self._tracker.motion.last
-        return last is not None and self.motion.carry(last[0], last[1], t_us) is not None
+        return (self.motion.autopilot_resets > self._resets_when_verified and prediction.translation == SOURCE_VELOCITY
+                and last is not None and prediction.t_us - last[0] <= _RELOCK_COAST_US)
+
+    def _can_relock(self, t_us: int) -> bool:
+        """Whether a relock can start at ``t_us``: from the odometry window's oldest pose carried
+        by the autopilot's increments (the tracker rewinds to it), else from the constant-velocity
+        prediction over a short gap."""
+        tracker = self._tracker
+        return tracker.rewind(t_us) or self._can_coast(tracker.predict(t_us))
 
     def _tracking_failed(self, reason: str, failures: tuple[str, ...], detail: str = "") -> None:
         """Count a failed frame (``failed_<reason>``). ``failures_before_relocalise`` in a row, or
@@ -380,8 +400,7 @@ class PipelineLocaliser:
         self._failures += 1
         self._fail(reason, "+".join(failures) + detail)
         if self._relocking or self._failures >= self.options.failures_before_relocalise:
-            self._tracker.rewind()  # relock (or anchor the next fix) from the pose the odometry checked longest
-            if self._verified and self._relocks_left > 0 and self._odometry_covers(self._last_usec):
+            if self._verified and self._relocks_left > 0 and self._can_relock(self._last_usec):
                 self._relocks_left -= 1
                 self._relocking = True
                 self._generation = self._worker.cancel()  # a renewal rendered before the streak is not wanted now
@@ -401,7 +420,8 @@ class PipelineLocaliser:
         if not out.ok:
             moved_m, turned_deg = pose_difference(out.candidate_c2w, out.prediction.c2w)
             return self._tracking_failed("tracking", out.failures, f"; {moved_m:.2f} m / {turned_deg:.2f} deg from the prediction "
-                                         f"({out.prediction.translation}, {out.prediction.rotation}), RMS {out.alignment.rms:.3f}")
+                                         f"({out.prediction.translation}, {out.prediction.rotation}), RMS {out.alignment.rms:.3f}, "
+                                         f"gain {out.alignment.exposure[0]:.2f}")
         self._on_verified()
         self._count("tracked")
         timing = {**{k: 1e3 * v for k, v in out.timings_s.items()}, "total": 1e3 * (time.perf_counter() - t0)}

@@ -247,16 +247,19 @@ class Tracker:
         self.set_keyframe(self.source(self.camera, pose, pyramid))
         return self.keyframe
 
-    def rewind(self) -> None:
+    def rewind(self, t_us: int) -> bool:
         """Restart the motion model from the oldest accepted pose of the odometry window (the
-        one the autopilot's increments have checked the longest), forgetting those after it:
-        a relocation then searches around that pose carried to the frame, not around the last
-        pose of a track that may have slid."""
-        if self._history:
-            t_us, c2w = self._history[0]
-            self.motion.reset()
-            self.motion.add_estimate(t_us, c2w)
-            self._history = deque([(t_us, c2w)])
+        one the autopilot's increments have checked the longest), forgetting those after it,
+        when the increments carry that pose to ``t_us``: a relocation then searches around it,
+        not around the last pose of a track that may have slid. Returns whether it rewound
+        (without the increments the motion model is left as it is)."""
+        if not self._history or self.motion.carry(*self._history[0], t_us) is None:
+            return False
+        t_ref, c2w = self._history[0]
+        self.motion.reset()
+        self.motion.add_estimate(t_ref, c2w)
+        self._history = deque([(t_ref, c2w)])
+        return True
 
     def predict(self, t_us: int) -> Prediction:
         """The motion model's pose at ``t_us`` (after the last accepted frame; ``ValueError`` otherwise)."""
