@@ -89,7 +89,7 @@ from ..daemon.quality import check
 from ..maps.tile_pack import TilePackError
 from ..prior import PriorEstimate, prepare_image
 from ..tracking import Keyframe, MotionModel, Pyramid, Tracker, gravity_prior
-from ..tracking.motion_model import SOURCE_POSITION, SOURCE_VELOCITY
+from ..tracking.motion_model import SOURCE_HOLD, SOURCE_POSITION
 from ..tracking.tracker import pose_difference
 from .autopilot import AutopilotFeed
 from .global_fix import FixRejected, GlobalFix, global_fix
@@ -379,11 +379,12 @@ class PipelineLocaliser:
         self._resets_when_verified = self.motion.autopilot_resets
 
     def _can_coast(self, prediction) -> bool:
-        """Whether a relock may start from ``prediction`` without the autopilot's increments
-        because its estimate was reset since the last verified pose: a constant-velocity
-        prediction at most ``_RELOCK_COAST_US`` after that pose."""
+        """Whether a relock may start from ``prediction`` without (all of) the autopilot's
+        increments because its estimate was reset since the last verified pose: a prediction
+        that holds nothing (each part from the autopilot or constant velocity) at most
+        ``_RELOCK_COAST_US`` after that pose."""
         last = self._tracker.motion.last
-        return (self.motion.autopilot_resets > self._resets_when_verified and prediction.translation == SOURCE_VELOCITY
+        return (self.motion.autopilot_resets > self._resets_when_verified and SOURCE_HOLD not in (prediction.translation, prediction.rotation)
                 and last is not None and prediction.t_us - last[0] <= _RELOCK_COAST_US)
 
     def _can_relock(self, t_us: int) -> bool:
