@@ -51,7 +51,7 @@ demo-assets: $(STAMP)
 	  $(RUNS)/demo-map-ckpt/curves.png docs/results/demo-map/
 	rm -rf $(RUNS)/demo-regressor-ckpt
 	OMP_NUM_THREADS=1 $(BIN)/latitude-export train-regressor --data $(RUNS)/survey-seed0 --map $(DEMO)/map --out $(RUNS)/demo-regressor-ckpt \
-	  --profile edge --input-size 120x60 --epochs 160 --lr 1e-3 --lr-final 1e-5 --threads 1 --aug-height-m 60 --aug-width-m 60 \
+	  --profile edge --norm batch --input-size 120x60 --epochs 160 --lr 1e-3 --lr-final 1e-5 --threads 1 --aug-height-m 60 --aug-width-m 60 \
 	  --aug-theta-deg 15 --aug-views-per-pose 3 --aug-refresh-every 40 --aug-render-scale 0.25
 	$(BIN)/latitude-export onnx --checkpoint $(RUNS)/demo-regressor-ckpt/regressor.safetensors --out $(DEMO)/regressor.onnx
 	mkdir -p docs/results/demo-regressor/training

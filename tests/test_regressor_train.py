@@ -128,8 +128,16 @@ def test_train_regressor_command_end_to_end(tiny_world, tmp_path, capsys):
     model, _ = load_checkpoint(out / "regressor")
     assert model.config.input_width == 32 and model.config.position_scale_m > 0
 
+    assert model.config.backbone_norm == "group" and model.config.head == "gap"
+
     plain = tmp_path / "plain"
-    assert export_main(common + ["--no-augmentation", "--out", str(plain)]) == 0
+    assert export_main(common + ["--no-augmentation", "--out", str(plain), "--norm", "batch", "--head", "flatten",
+                                 "--roll-deg", "90"]) == 0
     assert all(r["loss_syn"] == 0 for r in json.loads((plain / "report.json").read_text())["history"])
+    assert json.loads((plain / "report.json").read_text())["settings"]["roll_deg"] == 90.0
+    model, _ = load_checkpoint(plain / "regressor")
+    assert model.config.backbone_norm == "batch" and model.config.head == "flatten"
+    assert export_main(common + ["--no-augmentation", "--out", str(tmp_path / "y"), "--profile", "paper", "--norm", "group"]) == 2
+    assert "backbone_norm" in capsys.readouterr().err
     assert export_main(common + ["--out", str(tmp_path / "x")]) == 2
     assert "--map is required" in capsys.readouterr().err

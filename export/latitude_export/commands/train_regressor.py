@@ -15,8 +15,9 @@ from latitude_edge.dataset.reader import ImageRecord, load_dataset
 from latitude_edge.maps.tile_pack import load_map
 
 from ..regressor.augmentation import AugmentationConfig, Synthesiser, camera_at_size
+from ..regressor.backbones import NORMS
 from ..regressor.map_views import MapViewRenderer, check_appearance_rows
-from ..regressor.network import PoseRegressor, RegressorConfig
+from ..regressor.network import HEADS, PoseRegressor, RegressorConfig
 from ..regressor.report import write_training_report
 from ..regressor.roll_augmentation import RollAugmentation
 from ..regressor.train import TrainConfig, load_pose_images, mean_pose, train_regressor
@@ -34,6 +35,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--map", type=Path, help="tile pack of the Mega-NeRF map (required unless --no-augmentation)")
     parser.add_argument("--out", required=True, type=Path, help="output directory (regressor.*, checkpoints/, report.*)")
     parser.add_argument("--profile", choices=sorted(PROFILES), default="edge", help="network: edge (MobileNet-like) or paper (VGG16)")
+    parser.add_argument("--head", choices=HEADS, default="gap",
+                        help="pooling before the FC layers: gap (global average) or flatten (keeps the feature map's layout)")
+    parser.add_argument("--norm", choices=NORMS, help="normalisation layers of the mobile backbone (edge default: group; "
+                        "batch reproduces regressors trained before GroupNorm, see regressor/backbones.py)")
     parser.add_argument("--input-size", type=size_argument, default=(480, 240), metavar="WxH", help="network input size (paper 480x240)")
     parser.add_argument("--epochs", type=int, default=t.epochs)
     parser.add_argument("--batch-size", type=int, default=t.batch_size)
@@ -82,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{args.data}: the train split has no images")
     width, height = args.input_size
     norm = dataset.normalisation
-    config = PROFILES[args.profile](input_height=height, input_width=width,
+    norm_layers = {} if args.norm is None else {"backbone_norm": args.norm}
+    config = PROFILES[args.profile](input_height=height, input_width=width, head=args.head, **norm_layers,
                                     position_origin_m=tuple(float(x) for x in norm.origin_drb), position_scale_m=norm.pose_scale_factor)
     try:
         train = load_pose_images(dataset, train_records, height, width, progress)
@@ -92,7 +98,10 @@ def run(args: argparse.Namespace) -> int:
     synthesiser = None if aug_cfg is None else _synthesiser(args.map, aug_cfg, train_records, height, width, args.seed)
     roll = _roll(args.roll_deg, train_records, height, width) if args.roll_deg else None
     torch.manual_seed(args.seed)
-    model = PoseRegressor(config)
+    try:
+        model = PoseRegressor(config)
+    except ValueError as e:  # e.g. --norm group with the VGG16 backbone
+        raise UserError(str(e)) from None
     model.init_output(*mean_pose(train))
     args.out.mkdir(parents=True, exist_ok=True)
     result = train_regressor(model, train, val, train_cfg, synthesiser, args.out, progress, roll)
