@@ -89,7 +89,7 @@ from ..daemon.quality import check
 from ..maps.tile_pack import TilePackError
 from ..prior import PriorEstimate, prepare_image
 from ..tracking import Keyframe, MotionModel, Pyramid, Tracker, gravity_prior
-from ..tracking.motion_model import SOURCE_HOLD, SOURCE_POSITION
+from ..tracking.motion_model import SOURCE_HOLD, SOURCE_POSITION, Prediction
 from ..tracking.tracker import pose_difference
 from .autopilot import AutopilotFeed
 from .global_fix import FixRejected, GlobalFix, global_fix
@@ -138,6 +138,7 @@ class PipelineLocaliser:
             raise ValueError("tracker.renew_inline: expected false (keyframes are renewed on the worker thread)")
         self.options, self.view, self.prior, self.gate, self.motion = options, view, prior, gate, motion
         self._launch = launch  # the first fix's prior, until a fix was made
+        self._fixed = False  # a global fix was made (the autopilot has our poses since)
         self._events = events or EventLog()
         self._feed = AutopilotFeed()
         self._worker = KeyframeWorker(options.torch_threads)
@@ -301,6 +302,7 @@ class PipelineLocaliser:
             return None
         self._start_track(frame, fix)
         self._launch = None  # the vehicle has left the launch point
+        self._fixed = True
         self._count("global_fixes")
         return result
 
@@ -326,7 +328,7 @@ class PipelineLocaliser:
     def _autopilot_pose(self, t_us: int) -> np.ndarray | None:
         """The autopilot's own pose estimate at ``t_us`` as a fix's start, once this process made
         a fix (the autopilot then fuses our poses, in the map's frame), else ``None``."""
-        if not self.options.use_autopilot or not self._counters_copy().get("global_fixes"):
+        if not self.options.use_autopilot or not self._fixed:
             return None
         self._feed.drain(self.motion)
         return self.motion.autopilot_c2w(t_us)
@@ -378,7 +380,7 @@ class PipelineLocaliser:
         self._relocks_left = self.options.relock_attempts
         self._resets_when_verified = self.motion.autopilot_resets
 
-    def _can_coast(self, prediction) -> bool:
+    def _can_coast(self, prediction: Prediction) -> bool:
         """Whether a relock may start from ``prediction`` without (all of) the autopilot's
         increments because its estimate was reset since the last verified pose: a prediction
         that holds nothing (each part from the autopilot or constant velocity) at most
@@ -390,14 +392,14 @@ class PipelineLocaliser:
     def _can_relock(self, t_us: int) -> bool:
         """Whether a relock can start at ``t_us``: from the odometry window's oldest pose carried
         by the autopilot's increments (the tracker rewinds to it), else from the constant-velocity
-        prediction over a short gap."""
+        prediction across a reset of the autopilot's estimate (:meth:`_can_coast`)."""
         tracker = self._tracker
         return tracker.rewind(t_us) or self._can_coast(tracker.predict(t_us))
 
     def _tracking_failed(self, reason: str, failures: tuple[str, ...], detail: str = "") -> None:
         """Count a failed frame (``failed_<reason>``). ``failures_before_relocalise`` in a row, or
-        a failed relock, relock the track (the next frame is relocated from the last verified
-        pose by the autopilot's odometry) while attempts are left, else drop it. Returns ``None``."""
+        a failed relock, relock the track (the next frame is relocated: see :meth:`_can_relock`)
+        while attempts are left, else drop it. Returns ``None``."""
         self._failures += 1
         self._fail(reason, "+".join(failures) + detail)
         if self._relocking or self._failures >= self.options.failures_before_relocalise:
