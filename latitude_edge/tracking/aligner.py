@@ -132,17 +132,22 @@ class GravityPrior:
     residual_inflation: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("down_camera", "down_map"):
-            v = np.asarray(getattr(self, name), dtype=np.float64)
-            if v.shape != (3,) or not np.isfinite(v).all() or abs(np.linalg.norm(v) - 1.0) > 1e-6:
-                raise ValueError(f"gravity prior {name}: expected a unit 3-vector, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, v)
+        _check_unit_vectors(self, ("down_camera", "down_map"), "gravity prior")
         _check_prior_weights(self, "gravity prior")
 
 
-def _check_prior_weights(prior: object, what: str) -> None:
-    """``prior.sigma_rad`` and ``prior.residual_inflation`` are positive finite numbers."""
-    for name in ("sigma_rad", "residual_inflation"):
+def _check_unit_vectors(prior: object, names: tuple[str, ...], what: str) -> None:
+    """``prior``'s fields ``names`` are unit 3-vectors; stores them as float64 arrays."""
+    for name in names:
+        v = np.asarray(getattr(prior, name), dtype=np.float64)
+        if v.shape != (3,) or not np.isfinite(v).all() or abs(np.linalg.norm(v) - 1.0) > 1e-6:
+            raise ValueError(f"{what} {name}: expected a unit 3-vector, got {getattr(prior, name)!r}")
+        object.__setattr__(prior, name, v)
+
+
+def _check_prior_weights(prior: object, what: str, sigma: str = "sigma_rad") -> None:
+    """``prior``'s standard deviation field ``sigma`` and ``residual_inflation`` are positive finite numbers."""
+    for name in (sigma, "residual_inflation"):
         v = getattr(prior, name)
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
             raise ValueError(f"{what} {name}: expected a positive number, got {v!r}")
@@ -177,16 +182,10 @@ class HeightPrior:
     residual_inflation: float = 1.0
 
     def __post_init__(self) -> None:
-        v = np.asarray(self.down_map, dtype=np.float64)
-        if v.shape != (3,) or not np.isfinite(v).all() or abs(np.linalg.norm(v) - 1.0) > 1e-6:
-            raise ValueError(f"height prior down_map: expected a unit 3-vector, got {self.down_map!r}")
-        object.__setattr__(self, "down_map", v)
+        _check_unit_vectors(self, ("down_map",), "height prior")
         if not np.isfinite(self.height_m):
             raise ValueError(f"height prior height_m: expected a finite number of metres, got {self.height_m!r}")
-        for name in ("sigma_m", "residual_inflation"):
-            w = getattr(self, name)
-            if isinstance(w, bool) or not (isinstance(w, (int, float)) and np.isfinite(w) and w > 0):
-                raise ValueError(f"height prior {name}: expected a positive number, got {w!r}")
+        _check_prior_weights(self, "height prior", "sigma_m")
 
 
 @dataclass(frozen=True)
