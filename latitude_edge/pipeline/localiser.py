@@ -391,10 +391,16 @@ class PipelineLocaliser:
 
     def _can_relock(self, t_us: int) -> bool:
         """Whether a relock can start at ``t_us``: from the odometry window's oldest pose carried
-        by the autopilot's increments (the tracker rewinds to it), else from the constant-velocity
-        prediction across a reset of the autopilot's estimate (:meth:`_can_coast`)."""
+        by the autopilot's increments (the tracker rewinds to it), else from the last verified
+        pose carried by them, else from the constant-velocity prediction across a reset of the
+        autopilot's estimate (:meth:`_can_coast`)."""
         tracker = self._tracker
-        return tracker.rewind(t_us) or self._can_coast(tracker.predict(t_us))
+        if tracker.rewind(t_us):
+            return True
+        last = tracker.motion.last  # the window's oldest pose predates a reset of the autopilot's estimate: the last verified one
+        if last is not None and self.motion.carry(last[0], last[1], t_us) is not None:
+            return True
+        return self._can_coast(tracker.predict(t_us))
 
     def _tracking_failed(self, reason: str, failures: tuple[str, ...], detail: str = "") -> None:
         """Count a failed frame (``failed_<reason>``). ``failures_before_relocalise`` in a row, or
