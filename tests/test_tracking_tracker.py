@@ -6,13 +6,27 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import torch
+
+from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
+from latitude_edge.geometry import matrix_to_euler321
 
 from latitude_edge.tracking.keyframe import KeyframeConfig
-from latitude_edge.tracking.motion_model import SOURCE_HOLD, SOURCE_POSITION, SOURCE_VELOCITY, Prediction
+from latitude_edge.tracking.motion_model import SOURCE_HOLD, SOURCE_POSITION, SOURCE_VELOCITY, MotionModel, Prediction
 from latitude_edge.tracking.tracker import Tracker, TrackerConfig, pose_difference
 from tracking_fixtures import CAMERA, FRAME_US, TRACKER, frame, pose, ray_source
 
 CONFIG = TRACKER
+#: A nadir mount, image top at the nose (the demo's).
+MOUNT = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+def _feed_autopilot(motion: MotionModel, k: int, position_of: int | None = None) -> None:
+    """The autopilot's exact ATTITUDE of frame ``k`` and LOCAL_POSITION_NED of frame
+    ``position_of`` (default ``k``), stamped at frame ``k``'s time."""
+    c2w = pose(k)
+    motion.add_attitude(k * FRAME_US, *matrix_to_euler321(torch.from_numpy(R_NED_DRB_SOUTH_BACK @ c2w[:, :3] @ MOUNT.T)).tolist())
+    motion.add_local_position(k * FRAME_US, *(R_NED_DRB_SOUTH_BACK @ pose(k if position_of is None else position_of)[:, 3]))
 
 
 def _tracker(config: TrackerConfig = CONFIG) -> Tracker:
@@ -160,18 +174,9 @@ def test_a_track_that_slides_away_from_the_odometry_fails(autopilot_moves, ok):
     disagrees with it by more than odometry_gate_m: an ``odometry`` failure, not a pose."""
     config = replace(CONFIG, odometry_window_s=0.3, odometry_gate_m=1.0, odometry_gate_fraction=0.0,
                      gate_translation_m=5.0, height_prior_m=50.0)
-    import torch
-
-    from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
-    from latitude_edge.geometry import matrix_to_euler321
-    from latitude_edge.tracking.motion_model import MotionModel
-
-    mount = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-    motion = MotionModel(R_NED_DRB_SOUTH_BACK, mount)
+    motion = MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT)
     for k in range(4):  # the autopilot's ATTITUDE (true) and LOCAL_POSITION_NED (true, or hovering)
-        c2w = pose(k)
-        motion.add_attitude(k * FRAME_US, *matrix_to_euler321(torch.from_numpy(R_NED_DRB_SOUTH_BACK @ c2w[:, :3] @ mount.T)).tolist())
-        motion.add_local_position(k * FRAME_US, *(R_NED_DRB_SOUTH_BACK @ pose(k if autopilot_moves else 0)[:, 3]))
+        _feed_autopilot(motion, k, position_of=k if autopilot_moves else 0)
     tracker = Tracker(CAMERA, ray_source(config.keyframe), config, motion)
     tracker.start(0, frame(0)[0], pose(0))
     first = tracker.track(FRAME_US, frame(1)[0])
@@ -182,23 +187,14 @@ def test_a_track_that_slides_away_from_the_odometry_fails(autopilot_moves, ok):
 
 def test_rewind_restarts_the_motion_model_from_the_odometry_windows_oldest_pose():
     """Only where the autopilot's increments carry that pose: without them the track is left alone."""
-    import torch
-
-    from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
-    from latitude_edge.geometry import matrix_to_euler321
-    from latitude_edge.tracking.motion_model import MotionModel
-
-    mount = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
     config = replace(CONFIG, odometry_window_s=0.15)
-    tracker = Tracker(CAMERA, ray_source(config.keyframe), config, MotionModel(R_NED_DRB_SOUTH_BACK, mount))
+    tracker = Tracker(CAMERA, ray_source(config.keyframe), config, MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT))
     tracker.start(0, frame(0)[0], pose(0))
     for k in (1, 2, 3):
         assert tracker.track(k * FRAME_US, frame(k)[0]).ok
     assert not tracker.rewind(4 * FRAME_US) and tracker.motion.last[0] == 3 * FRAME_US  # no autopilot samples
     for k in range(5):
-        c2w = pose(k)
-        tracker.motion.add_attitude(k * FRAME_US, *matrix_to_euler321(torch.from_numpy(R_NED_DRB_SOUTH_BACK @ c2w[:, :3] @ mount.T)).tolist())
-        tracker.motion.add_local_position(k * FRAME_US, *(R_NED_DRB_SOUTH_BACK @ c2w[:, 3]))
+        _feed_autopilot(tracker.motion, k)
     assert tracker.rewind(4 * FRAME_US)  # at frame 3 the window's reference is the youngest pose >= 0.15 s old: frame 1
     t_us, c2w = tracker.motion.last
     assert t_us == FRAME_US and pose_difference(c2w, pose(1))[0] < 0.25

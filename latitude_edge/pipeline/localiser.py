@@ -146,7 +146,7 @@ class PipelineLocaliser:
         self._tracker: Tracker | None = None
         self._fix: GlobalFix | None = None
         self._fresh_fix = False  # the next frame is the first after a global fix
-        self._relocking = False  # the next frame is relocated from the last verified pose (a relock)
+        self._relocking = False  # the next frame is relocated (a relock: see _can_relock)
         self._relocks_left = options.relock_attempts
         self._resets_when_verified = 0  # the motion model's autopilot reset count at the last verified pose
         self._verified = False  # the current track has a pose verified by tracking (not just its fix)
