@@ -201,9 +201,9 @@ def _train_cell(c: int, model: MegaNeRF, table: RayTable, mask: torch.Tensor, va
         load_optimizer(resume_file, optimizer, names, record["optimizer"])
     gamma = settings.lr_decay_factor ** (1 / settings.iterations)
     generator = torch.Generator()
-    t0 = time.perf_counter()
-    for step in range(record["step"], settings.iterations):
-        if step % settings.checkpoint_every == 0 or step == record["step"]:
+    first_step, t0 = record["step"], time.perf_counter()  # the rate counts from here, not from the last checkpoint
+    for step in range(first_step, settings.iterations):
+        if step % settings.checkpoint_every == 0 or step == first_step:
             generator.manual_seed(settings.seed * 1_000_003 + c * 7919 + step)
         if step % settings.eval_every == 0:
             with timer("eval"):
@@ -225,7 +225,7 @@ def _train_cell(c: int, model: MegaNeRF, table: RayTable, mask: torch.Tensor, va
         if step % 50 == 0:
             loss_value, mse_value = loss.detach().item(), mse.detach().item()
             record["loss"].append([step, loss_value, psnr(mse_value)])
-            rate = (step + 1 - record["step"]) / max(time.perf_counter() - t0, 1e-9)
+            rate = (step + 1 - first_step) / max(time.perf_counter() - t0, 1e-9)
             eta = (settings.iterations - step - 1) / max(rate, 1e-9)
             _progress(f"cell {c + 1}/{description.cell_count} step {step + 1}/{settings.iterations} "
                       f"loss {loss_value:.4f} train PSNR {psnr(mse_value):.2f} dB  {rate:.1f} it/s  ETA {eta / 60:.1f} min")
