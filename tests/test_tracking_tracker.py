@@ -10,7 +10,6 @@ import torch
 
 from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
 from latitude_edge.geometry import matrix_to_euler321
-
 from latitude_edge.tracking.keyframe import KeyframeConfig
 from latitude_edge.tracking.motion_model import SOURCE_HOLD, SOURCE_POSITION, SOURCE_VELOCITY, MotionModel, Prediction
 from latitude_edge.tracking.tracker import Tracker, TrackerConfig, pose_difference

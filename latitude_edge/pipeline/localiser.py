@@ -398,7 +398,7 @@ class PipelineLocaliser:
         if tracker.rewind(t_us):
             return True
         last = tracker.motion.last  # the window's oldest pose predates a reset of the autopilot's estimate: the last verified one
-        if last is not None and self.motion.carry(last[0], last[1], t_us) is not None:
+        if last is not None and tracker.motion.carry(*last, t_us) is not None:
             return True
         return self._can_coast(tracker.predict(t_us))
 

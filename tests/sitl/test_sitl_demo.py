@@ -104,11 +104,13 @@ def test_demo_plumbing_with_a_localiser_that_never_fixes(tmp_path: Path) -> None
 CI_FLIGHT = ("--mission", "demo", "--duration", "140")
 #: Rule 9 (a gap > 200 ms): on two cores shared with the simulator's camera renderer the camera
 #: skips ticks (29 % of them in a run beside another job) and the daemon drops frames
-#: (latest-frame intake); a failed frame is not sent (rule 18). So short gaps occur, and on the
-#: 18 dB demo map a track is still lost now and then (a relock that fails, e.g. right after the
+#: (latest-frame intake); a failed frame is not sent (rule 18). So short gaps occur (relocks cost
+#: about a second), and a track can still be lost (a relock that fails, e.g. right after the
 #: autopilot first fuses our pose): a global fix then costs 20-25 s. What the test bounds is the
 #: silence after the first fix: no gap longer than MAX_GAP_S (one global fix), at most
-#: MAX_SILENT_FRACTION of the time in gaps (runs that kept their track: 5-17 %; one loss: 38 %).
+#: MAX_SILENT_FRACTION of the time in gaps. Set on the previous 18 dB map (runs that kept their
+#: track: 5-17 %; one loss: 38 %); on the 20 dB map the five demo flights kept their track, with
+#: gaps of at most 1.3 s (docs/results/demo-flight).
 TOLERATED_RULES = {"9"}
 MAX_SILENT_FRACTION = 0.5
 MAX_GAP_S = 30.0
