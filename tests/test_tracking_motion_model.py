@@ -145,6 +145,45 @@ def test_an_autopilot_reset_is_never_inside_an_increment():
     np.testing.assert_allclose(p.c2w[:, 3] - constant_velocity(0)[:, 3], R_NED_DRB_SOUTH_BACK.T @ [0.2, 0.0, 0.0], atol=1e-12)
 
 
+def test_position_increments_integrate_the_velocity_not_the_position():
+    """An autopilot whose position follows a slide of ours (0.5 m/s east on top of 1 m/s north)
+    while its velocity says north only: the increments are the velocity's; samples without a
+    velocity give their position steps."""
+    model = MotionModel()
+    for k in range(11):
+        model.add_local_position(k * 100_000, 0.1 * k, 0.05 * k, 0.0, velocity=(1.0, 0.0, 0.0))
+    model.add_estimate(0, constant_velocity(0))
+    p = model.predict(1_000_000)
+    assert p.translation == SOURCE_POSITION
+    np.testing.assert_allclose(p.c2w[:, 3] - constant_velocity(0)[:, 3], R_NED_DRB_SOUTH_BACK.T @ [1.0, 0.0, 0.0], atol=1e-12)
+    plain = MotionModel()
+    for k in range(11):
+        plain.add_local_position(k * 100_000, 0.1 * k, 0.05 * k, 0.0)
+    plain.add_estimate(0, constant_velocity(0))
+    np.testing.assert_allclose(plain.predict(1_000_000).c2w[:, 3] - constant_velocity(0)[:, 3],
+                               R_NED_DRB_SOUTH_BACK.T @ [1.0, 0.5, 0.0], atol=1e-12)
+
+
+def test_anchored_height_resists_a_slide_and_is_forgotten_at_a_reset():
+    """Estimates whose height slides up 1 m/s for 4 s over an autopilot (barometer) at a steady
+    -30 m, 2 m below them: the anchor moves a fifth of the slide, a chained height all of it; a
+    reset of the autopilot's estimate forgets the offset."""
+    model = MotionModel(height_anchor_us=20_000_000)
+    assert model.anchored_down(0) is None
+    for k in range(200):  # 20 s at 10 Hz: 16 s level, then 4 s sliding
+        t = k * 100_000
+        model.add_local_position(t, 0.0, 0.0, -30.0, velocity=(0.0, 0.0, 0.0))
+        pose = constant_velocity(0)
+        pose[:, 3] = R_NED_DRB_SOUTH_BACK.T @ [0.0, 0.0, -32.0 - max(t * 1e-6 - 16.0, 0.0)]
+        model.add_estimate(t, pose)
+    slid = -32.0 - 3.9
+    anchored = model.anchored_down(19_900_000)
+    assert -32.0 > anchored > -32.0 - 0.25 * 3.9, anchored
+    assert slid < anchored
+    model.add_local_position(20_000_000, 0.0, 0.0, -20.0, velocity=(0.0, 0.0, 0.0))  # a 10 m snap: a reset
+    assert model.autopilot_resets == 1 and model.anchored_down(20_000_000) is None
+
+
 def test_gravity_in_the_camera_frame_from_roll_and_pitch():
     model = MotionModel(r_body_camera=R_BODY_CAMERA)
     assert model.gravity_camera(0) is None

@@ -163,7 +163,13 @@ def test_the_autopilot_height_increment_is_a_height_prior(monkeypatch):
     prior = seen[-1]
     down = tracker.motion.r_ned_drb[2]
     assert prior.sigma_m == 0.25 and np.array_equal(prior.down_map, down)
-    assert prior.height_m == pytest.approx(float(down @ out.prediction.c2w[:, 3]))
+    assert prior.height_m == pytest.approx(float(down @ out.prediction.c2w[:, 3]))  # no height offset yet: chained
+    # Frame 2's estimate against the autopilot's height there set the offset: frame 3's prior is
+    # the autopilot's height plus it, not frame 2's height plus the increment.
+    offset = float(down @ out.c2w[:, 3]) - float(down @ pose(2)[:, 3])
+    tracker.motion.add_local_position(4 * FRAME_US, *(tracker.motion.r_ned_drb @ pose(4)[:, 3]))
+    assert tracker.track(3 * FRAME_US, frame(3)[0]).ok
+    assert seen[-1].height_m == pytest.approx(float(down @ pose(3)[:, 3]) + offset)
 
 
 @pytest.mark.parametrize("autopilot_moves, ok", [(True, True), (False, False)])
@@ -198,3 +204,47 @@ def test_rewind_restarts_the_motion_model_from_the_odometry_windows_oldest_pose(
     t_us, c2w = tracker.motion.last
     assert t_us == FRAME_US and pose_difference(c2w, pose(1))[0] < 0.25
     assert tracker.predict(4 * FRAME_US).translation == SOURCE_POSITION
+
+
+@pytest.mark.parametrize("second_fit_slides, ok", [(False, True), (True, False)])
+def test_a_frame_failing_the_odometry_alone_is_realigned_from_the_carried_pose(monkeypatch, second_fit_slides, ok):
+    """Frame 3's fit from the prediction is made to slide 1.5 m sideways (past the 1 m odometry
+    gate, inside the 5 m prior gate): the frame is aligned again from the window's oldest pose
+    carried by the autopilot's increments and, when that fit is right, accepted as ``realigned``
+    at the true pose, the motion model rewound and a keyframe asked for there; when it slides
+    too, the frame fails on the odometry and the tracker's state is left alone."""
+    import latitude_edge.tracking.tracker as module
+
+    calls = []
+    real_align = module.align
+
+    def sliding(*args, **kwargs):
+        result = real_align(*args, **kwargs)
+        calls.append(args[3].copy())  # the start pose
+        if len(calls) >= 3 and (len(calls) == 3 or second_fit_slides):
+            c2w = result.c2w.copy()
+            c2w[:, 3] += 1.5 * c2w[:, 0]  # along the camera's x axis: sideways
+            return replace(result, c2w=c2w)
+        return result
+
+    config = replace(CONFIG, odometry_window_s=0.2, odometry_gate_m=1.0, odometry_gate_fraction=0.0,
+                     gate_translation_m=5.0, renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
+    motion = MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT)
+    for k in range(5):
+        _feed_autopilot(motion, k)
+    tracker = Tracker(CAMERA, ray_source(config.keyframe), config, motion)
+    tracker.start(0, frame(0)[0], pose(0))
+    monkeypatch.setattr(module, "align", sliding)
+    assert tracker.track(FRAME_US, frame(1)[0]).ok and tracker.track(2 * FRAME_US, frame(2)[0]).ok
+    keyframe = tracker.keyframe
+    out = tracker.track(3 * FRAME_US, frame(3)[0])
+    assert len(calls) == 4  # the fit from the prediction, then the one from the carried pose
+    assert out.ok is ok and out.realigned is ok
+    if ok:
+        assert pose_difference(out.c2w, pose(3))[0] < 0.25 and "realign" in out.timings_s
+        assert out.keyframe_renewed and tracker.keyframe is not keyframe
+        assert tracker.motion.last[0] == 3 * FRAME_US
+        assert pose_difference(out.prediction.c2w, pose(1))[0] > 1.5  # carried from frame 1: the window's oldest
+    else:
+        assert out.failures == out.realign_failures == ("odometry",) and out.c2w is None
+        assert tracker.motion.last[0] == 2 * FRAME_US and tracker.keyframe is keyframe

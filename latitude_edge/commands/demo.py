@@ -14,8 +14,9 @@ complete set and lists every file with its SHA-256, :mod:`latitude_edge.sim.demo
 it resolve from the assets directory, the daemon's working directory) and whatever that config
 names (map pack, ``regressor.onnx``). The config's ``[camera]`` is the simulated camera.
 
-The emulated copter has an optical-flow velocity sensor and a compass
-(:class:`~latitude_edge.sim.autopilot_emulator.OdometryParams`), so it streams a relative
+The emulated copter has an optical-flow velocity sensor, a compass and a barometer as its
+height source (:class:`~latitude_edge.sim.autopilot_emulator.OdometryParams`, ArduPilot's
+``EK3_SRC1_POSZ = 1``: it fuses our poses north and east only), so it streams a relative
 LOCAL_POSITION_NED before the first vision pose: the daemon carries its slow first global fix
 (tens of seconds on two cores) to the newest frame with that delta odometry and verifies it
 there before anything is sent. The camera runs at 15 Hz by default: at 10 Hz a single frame

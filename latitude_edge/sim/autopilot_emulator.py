@@ -36,6 +36,10 @@ relative position from boot, which it sends as LOCAL_POSITION_NED from then on (
 where it booted, the heading the compass's), as ArduPilot does in relative aiding. The first
 vision pose snaps position and heading to the map frame (a position-source change: the
 LOCAL_POSITION_NED stream jumps there); the compass is not used after it (``EK3_SRC1_YAW = 6``).
+With ``odometry.baro`` (:class:`BaroParams`) a barometer is the height source (``EK3_SRC1_POSZ =
+1``, ArduPilot's advice for non-GPS flight): the filter fuses its heights (the true down
+coordinate plus a constant offset, a random walk and white noise) and fuses vision poses north
+and east only, so its height, and LOCAL_POSITION_NED's ``z``, never follow the poses sent.
 The filter's estimate is recorded against the truth only once it is absolute.
 
 Times: integer microseconds on the daemon clock (:class:`~.sim_clock.SimClock`), which is also
@@ -67,12 +71,25 @@ _MAX_DATAGRAM = 65535
 
 
 @dataclass(frozen=True)
+class BaroParams:
+    """The barometer (read with the velocity sensor): its height (local NED down, metres) is the
+    true one plus ``offset_m`` (the launch site's height error), a random walk of
+    ``walk_m_sqrt_s`` (m/sqrt(s): weather and temperature) and white ``noise_m`` per reading."""
+
+    noise_m: float = 0.15
+    offset_m: float = 0.3
+    walk_m_sqrt_s: float = 0.01
+
+
+@dataclass(frozen=True)
 class OdometryParams:
-    """The velocity sensor and compass of a copter flying without GPS (see the module docstring).
+    """The velocity sensor, compass and barometer of a copter flying without GPS (see the module
+    docstring).
 
     ``rate_hz``: readings per second; ``velocity_noise_m_s``: white noise per axis;
     ``scale_error``: horizontal velocity scale error (flow scaled by the rangefinder's error);
-    ``compass_offset_deg`` / ``compass_noise_deg``: heading error and noise of the compass.
+    ``compass_offset_deg`` / ``compass_noise_deg``: heading error and noise of the compass;
+    ``baro``: the barometer as the height source, or ``None`` (vision poses are the height source).
     """
 
     rate_hz: float = 10.0
@@ -80,6 +97,7 @@ class OdometryParams:
     scale_error: float = 0.01
     compass_offset_deg: float = 3.0
     compass_noise_deg: float = 1.0
+    baro: BaroParams | None = field(default_factory=BaroParams)
 
 
 @dataclass(frozen=True)
@@ -192,6 +210,8 @@ class _Boot:
         self.last_vpe_arrival_us: int | None = None
         self.healthy = False
         self.next_send: dict[str, int] = {}
+        self.baro_walk_m = 0.0
+        self.last_aid_us: int | None = None
 
 
 class AutopilotEmulator:
@@ -388,7 +408,9 @@ class AutopilotEmulator:
         t_fuse = corrected_us - round(p.rules.latency_min_ms * 1000) - round(0.5e6 / p.imu_hz)
         if any(p.viso_pos_body_m):
             position = position - self._trajectory.state(self._clock.sim_us(usec)).r_ned_body @ np.asarray(p.viso_pos_body_m)
-        return b.filter.fuse_pose(t_fuse, position, yaw if math.isfinite(yaw) else None, pos_sigma, yaw_sigma, reset)
+        baro = p.odometry is not None and p.odometry.baro is not None
+        return b.filter.fuse_pose(t_fuse, position, yaw if math.isfinite(yaw) else None, pos_sigma, yaw_sigma, reset,
+                                  height=not baro)
 
     def _update_health(self, b: _Boot, now: int) -> None:
         age_ms = math.inf if b.last_vpe_arrival_us is None else (now - b.last_vpe_arrival_us) / 1000.0
@@ -406,7 +428,7 @@ class AutopilotEmulator:
         yaw_rate = state.yaw_rate_rad_s + p.gyro_bias_rad_s + self._rng.normal(0.0, p.filter.gyro_noise_rad_s)
         b.filter.predict(now, accel, yaw_rate)
         if p.odometry is not None and self._due(b, "odometry", now, p.odometry.rate_hz):
-            self._aid(b, state)
+            self._aid(b, state, now)
         self._update_health(b, now)
         est = b.filter.estimate()
         if self._due(b, "estimate", now, p.estimate_log_hz) and est is not None and b.filter.position_initialised:
@@ -432,10 +454,16 @@ class AutopilotEmulator:
             b.checker.note_timesync_request(ts1, p.sysid, p.compid)
             self._send(b, b.mav.timesync_encode(0, ts1))
 
-    def _aid(self, b: _Boot, state) -> None:
-        """One reading of the velocity sensor and, before the first vision pose, the compass."""
+    def _aid(self, b: _Boot, state, now: int) -> None:
+        """One reading of the velocity sensor, the barometer and, before the first vision pose, the compass."""
         o = self.params.odometry
         f = b.filter
+        if o.baro is not None:
+            dt_s = 0.0 if b.last_aid_us is None else (now - b.last_aid_us) * 1e-6
+            b.baro_walk_m += self._rng.normal(0.0, o.baro.walk_m_sqrt_s * math.sqrt(dt_s))
+            f.fuse_height(float(state.position_ned_m[2]) + o.baro.offset_m + b.baro_walk_m + self._rng.normal(0.0, o.baro.noise_m),
+                          o.baro.noise_m)
+        b.last_aid_us = now
         if not f.position_initialised:
             f.fuse_heading(wrap_angle(state.yaw_rad + math.radians(o.compass_offset_deg + self._rng.normal(0.0, o.compass_noise_deg))),
                            math.radians(o.compass_noise_deg))

@@ -9,8 +9,11 @@ linear, so this is a plain Kalman filter:
 predicted from IMU-like samples ``a_m`` (NED acceleration, m/s^2) and ``w_m`` (heading rate,
 rad/s), and corrected by external-navigation poses (position + yaw) with the noise the caller
 derives from the VISION_POSITION_ESTIMATE covariance, and optionally by *aiding* at the newest
-step: velocity measurements (an optical-flow sensor, :meth:`NavFilter.fuse_velocity`) and
-compass headings (:meth:`NavFilter.fuse_heading`). With velocity aiding the filter dead-reckons
+step: velocity measurements (an optical-flow sensor, :meth:`NavFilter.fuse_velocity`), compass
+headings (:meth:`NavFilter.fuse_heading`) and barometric heights (:meth:`NavFilter.fuse_height`).
+With a barometer as the height source (EKF3's ``EK3_SRC1_POSZ = 1``, ArduPilot's advice for
+non-GPS flight) the caller fuses poses horizontally only (``fuse_pose(..., height=False)``): their
+down component is neither fused nor snapped, so the filter's height never follows the poses. With velocity aiding the filter dead-reckons
 a *relative* position from where it booted (its estimate exists from then on); the first
 absolute pose snaps position and heading to it, as EKF3 resets to a new position source.
 
@@ -60,7 +63,7 @@ class _Step:
     accel: np.ndarray
     yaw_rate: float
     dt_s: float
-    aiding: tuple[tuple[str, np.ndarray, float], ...] = ()  # ("velocity" | "heading", value, sigma) applied after the step
+    aiding: tuple[tuple[str, np.ndarray, float], ...] = ()  # ("velocity" | "heading" | "height", value, sigma) after the step
 
 
 @dataclass(frozen=True)
@@ -109,11 +112,12 @@ class NavFilter:
             self._history.popleft()
 
     def fuse_pose(self, t_us: int, position_ned_m: np.ndarray, yaw_rad: float | None, position_sigma_m: float,
-                  yaw_sigma_rad: float, reset: bool) -> str:
+                  yaw_sigma_rad: float, reset: bool, height: bool = True) -> str:
         """Fuse a pose measured at ``t_us``; returns ``reset``, ``fused`` or ``gated``.
 
         ``reset`` (or the first position) snaps position (and yaw, when given) to the measurement.
-        ``yaw_rad = None`` fuses the position only.
+        ``yaw_rad = None`` fuses the position only; ``height = False`` its north and east only
+        (another sensor is the height source).
         """
         if not self._history:
             raise RuntimeError("NavFilter.fuse_pose: predict() must run first")
@@ -122,15 +126,16 @@ class NavFilter:
         step = self._history[idx]
         x, p = step.x.copy(), step.p.copy()
         r_pos = position_sigma_m ** 2
+        axes = [0, 1, 2] if height else [0, 1]
         outcome = "fused"
         reset = reset or not self.position_initialised  # the first absolute position snaps position and heading
         if reset:
-            x[_P], outcome = z, "reset"
-            p[_P, :], p[:, _P] = 0.0, 0.0
-            p[_P, _P] = np.eye(3) * r_pos
+            x[axes], outcome = z[axes], "reset"
+            p[axes, :], p[:, axes] = 0.0, 0.0
+            p[axes, axes] = r_pos
             self.position_initialised = True
         else:
-            x, p, gated = _update_position(x, p, z, r_pos, self.params.gate_sigma)
+            x, p, gated = _update_position(x, p, z[axes], axes, r_pos, self.params.gate_sigma)
             if gated:
                 outcome = "gated"
         if yaw_rad is not None:
@@ -157,6 +162,10 @@ class NavFilter:
         self._add_aiding("velocity", np.asarray(velocity_ned_m_s, dtype=np.float64), sigma_m_s)
         self.velocity_aided = True
 
+    def fuse_height(self, down_m: float, sigma_m: float) -> None:
+        """Fuse a barometric height (NED down, metres) at the newest step."""
+        self._add_aiding("height", np.array([float(down_m)]), sigma_m)
+
     def fuse_heading(self, yaw_rad: float, sigma_rad: float) -> None:
         """Fuse a compass heading (radians) at the newest step; the first one sets the heading."""
         if not self._history:
@@ -181,7 +190,9 @@ class NavFilter:
     def _aid(x: np.ndarray, p: np.ndarray, kind: str, value: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
         if kind == "heading":
             return _update_yaw(x, p, float(value[0]), sigma ** 2)
-        return _update_velocity(x, p, value, sigma ** 2)
+        if kind == "height":
+            return _update_linear(x, p, [2], value, sigma ** 2)
+        return _update_linear(x, p, [3, 4, 5], value, sigma ** 2)
 
     def estimate(self) -> Estimate | None:
         """The current estimate, or ``None`` until a position has been fused (or, with velocity
@@ -222,28 +233,26 @@ class NavFilter:
         return x, f @ p @ f.T + np.diag(qd)
 
 
-def _update_position(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: float, gate: float) -> tuple[np.ndarray, np.ndarray, bool]:
-    h = np.zeros((3, _N))
-    h[:, _P] = np.eye(3)
-    innovation = z - x[_P]
-    s = h @ p @ h.T + np.eye(3) * r
-    var = np.diag(s)
+def _update_position(x: np.ndarray, p: np.ndarray, z: np.ndarray, axes: list[int], r: float,
+                     gate: float) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Position update of the state's ``axes`` (north and east, and down when given), gated."""
+    innovation = z - x[axes]
+    var = p[axes, axes] + r
     horizontal = (innovation[0] ** 2 + innovation[1] ** 2) / (gate ** 2 * (var[0] + var[1]))
-    vertical = innovation[2] ** 2 / (gate ** 2 * var[2])
+    vertical = innovation[2] ** 2 / (gate ** 2 * var[2]) if len(axes) == 3 else 0.0
     if horizontal > 1.0 or vertical > 1.0:
         return x, p, True
-    k = p @ h.T @ np.linalg.inv(s)
-    x = x + k @ innovation
-    p = (np.eye(_N) - k @ h) @ p
-    return x, 0.5 * (p + p.T), False
+    x, p = _update_linear(x, p, axes, z, r)
+    return x, p, False
 
 
-def _update_velocity(x: np.ndarray, p: np.ndarray, z: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
-    h = np.zeros((3, _N))
-    h[:, _V] = np.eye(3)
-    s = h @ p @ h.T + np.eye(3) * r
+def _update_linear(x: np.ndarray, p: np.ndarray, axes: list[int], z: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Kalman update with a direct measurement ``z`` of the state's ``axes`` (noise variance ``r`` each)."""
+    h = np.zeros((len(axes), _N))
+    h[np.arange(len(axes)), axes] = 1.0
+    s = h @ p @ h.T + np.eye(len(axes)) * r
     k = p @ h.T @ np.linalg.inv(s)
-    x = x + k @ (z - x[_V])
+    x = x + k @ (z - x[axes])
     p = (np.eye(_N) - k @ h) @ p
     return x, 0.5 * (p + p.T)
 

@@ -11,9 +11,13 @@ microseconds in the clock the frames are stamped in (the caller converts the aut
 - *Autopilot*, when its samples cover both ``t2`` and the prediction time: ATTITUDE
   ``(roll, pitch, yaw)`` (body FRD -> NED) replaces the predicted rotation by ``R2`` times the
   *body-frame* increment ``R_nb(t2)^T R_nb(t)`` carried to the camera through the mount
-  rotation ``r_body_camera``; LOCAL_POSITION_NED ``(x, y, z)`` replaces the position increment
-  (*delta odometry*: the relative motion between the two instants from the autopilot's own
-  estimate, never its absolute position). Only increments are used, so the autopilot's local
+  rotation ``r_body_camera``; LOCAL_POSITION_NED replaces the position increment (*delta
+  odometry*: the relative motion between the two instants from the autopilot's own estimate,
+  never its absolute position). The increment is that of the autopilot's *velocity* ``(vx, vy,
+  vz)`` integrated over its samples (trapezoids; a sample without velocity contributes its
+  position step instead): the autopilot fuses the poses we send, so over seconds its position
+  follows a track that slides (by a third over 4 s in the demo's emulator), while its velocity,
+  dominated by the flow sensor, follows it by about a tenth. Only increments are used, so the autopilot's local
   origin does not matter, nor does a constant error of its heading (e.g. a compass offset): the
   autopilot's LOCAL_POSITION_NED and ATTITUDE share its heading, so with attitude at ``t2`` the
   position increment is turned by the heading difference between ``T2`` (through the mount)
@@ -28,6 +32,14 @@ microseconds in the clock the frames are stamped in (the caller converts the aut
   the samples before it are forgotten, so no increment ever spans a reset.
 - *Gravity*: :meth:`MotionModel.gravity_camera` gives the down direction in the camera axes
   from the autopilot's roll and pitch at a time (the aligner's tilt prior).
+- *Anchored height*: :meth:`MotionModel.anchored_down` is the camera's NED down coordinate at
+  a time from the autopilot's ``z`` there plus the offset between our accepted estimates' height
+  and the autopilot's, averaged with the time constant ``height_anchor_us`` (exponential
+  weights; forgotten at a reset of the autopilot's estimate, kept across :meth:`reset`). A
+  height chained frame to frame (last estimate plus the increment) lets a steady pull of
+  0.1 m per frame through; the anchor moves only a few per cent of it per second. It is
+  independent of our poses when the autopilot's height source is a barometer (ArduPilot's
+  ``EK3_SRC1_POSZ = 1``), and still slow to follow them when it is vision.
 """
 
 from __future__ import annotations
@@ -147,12 +159,14 @@ class MotionModel:
     buffered span an autopilot sample still counts; ``extrapolate_us``: how far a position
     sample with a velocity is extrapolated; ``jump_tolerance_m``: the position discontinuity
     that counts as a reset of the autopilot's estimate; ``capacity``: autopilot samples kept per
-    kind (enough to bridge a global fix: ATTITUDE at 50 Hz, 8192 samples are 164 s).
+    kind (enough to bridge a global fix: ATTITUDE at 50 Hz, 8192 samples are 164 s);
+    ``height_anchor_us``: the time constant of the anchored height's offset.
     """
 
     def __init__(self, r_ned_drb: np.ndarray = R_NED_DRB_SOUTH_BACK, r_body_camera: np.ndarray | None = None,
                  max_gap_us: int = 1_000_000, tolerance_us: int = 50_000, capacity: int = 8192,
-                 extrapolate_us: int = 300_000, jump_tolerance_m: float = 0.5, heading_jump_tolerance_deg: float = 1.0) -> None:
+                 extrapolate_us: int = 300_000, jump_tolerance_m: float = 0.5, heading_jump_tolerance_deg: float = 1.0,
+                 height_anchor_us: int = 20_000_000) -> None:
         self.r_ned_drb = _rotation(r_ned_drb, "r_ned_drb")
         self.r_body_camera = None if r_body_camera is None else _rotation(r_body_camera, "r_body_camera")
         self.max_gap_us = _check_time(max_gap_us, "max_gap_us")
@@ -165,10 +179,15 @@ class MotionModel:
                                                                  and heading_jump_tolerance_deg > 0):
             raise ValueError(f"heading_jump_tolerance_deg: expected a positive number of degrees, got {heading_jump_tolerance_deg!r}")
         self.heading_jump_tolerance_rad = float(np.radians(heading_jump_tolerance_deg))
+        self.height_anchor_us = _check_time(height_anchor_us, "height_anchor_us")
+        if self.height_anchor_us == 0:
+            raise ValueError("height_anchor_us: expected a positive time constant, got 0")
         self.autopilot_resets = 0
+        self._height_offset: tuple[int, float] | None = None  # (t_us of the last update, our down - autopilot z)
         self._estimates: deque[tuple[int, np.ndarray]] = deque(maxlen=2)
         self._attitude = _Samples(capacity, rotation=True)
         self._position = _Samples(capacity, rotation=False)
+        self._odometry = _Samples(capacity, rotation=False)  # the velocity integrated (NED m, the autopilot's heading)
 
     def reset(self) -> None:
         """Forget the estimates (after a relocalisation); autopilot samples are kept."""
@@ -188,6 +207,27 @@ class MotionModel:
         if self._estimates and t <= self._estimates[-1][0]:
             raise ValueError(f"estimate t_us: expected a time after {self._estimates[-1][0]}, got {t}")
         self._estimates.append((t, pose.copy()))
+        self._update_height_offset(t, pose)
+
+    def _update_height_offset(self, t: int, pose: np.ndarray) -> None:
+        pos = self._position.at(t, self.tolerance_us, self.extrapolate_us)
+        if pos is None:
+            return
+        sample = float(self.r_ned_drb[2] @ pose[:, 3]) - float(pos[2])
+        if self._height_offset is None:
+            self._height_offset = (t, sample)
+            return
+        t0, offset = self._height_offset
+        w = 1.0 - np.exp(-max(t - t0, 0) / self.height_anchor_us)  # an older estimate (a rewind's) weighs nothing
+        self._height_offset = (max(t, t0), offset + w * (sample - offset))
+
+    def anchored_down(self, t_us: int) -> float | None:
+        """The camera's NED down coordinate (metres) at ``t_us`` from the autopilot's ``z`` and the
+        averaged height offset (see the module docstring), or ``None`` without both."""
+        if self._height_offset is None:
+            return None
+        pos = self._position.at(_check_time(t_us, "anchored height t_us"), self.tolerance_us, self.extrapolate_us)
+        return None if pos is None else float(pos[2]) + self._height_offset[1]
 
     def add_attitude(self, t_us: int, roll: float, pitch: float, yaw: float, yaw_rate: float | None = None) -> None:
         """MAVLink ATTITUDE at ``t_us``: body FRD -> NED 3-2-1 Euler angles, radians, and
@@ -224,16 +264,20 @@ class MotionModel:
             rate = np.array(velocity, dtype=np.float64)
             if rate.shape != (3,) or not np.isfinite(rate).all():
                 raise ValueError(f"local position velocity: expected finite vx, vy, vz, got {velocity!r}")
-        samples = self._position
+        samples, odometry = self._position, self._odometry
         before = (samples.t[-1], samples.v[-1], samples.rate[-1]) if samples.t else None
-        if not samples.add(_check_time(t_us, "local position t_us"), ned, rate) or before is None:
+        if not samples.add(_check_time(t_us, "local position t_us"), ned, rate):
+            return
+        if before is None:
+            odometry.add(t_us, ned.copy(), rate)
             return
         t0, p0, v0 = before
-        if rate is None or v0 is None:
-            return
-        expected = p0 + 0.5 * (v0 + rate) * ((t_us - t0) * 1e-6)
-        if np.linalg.norm(ned - expected) > self.jump_tolerance_m:
+        step = ned - p0 if rate is None or v0 is None else 0.5 * (v0 + rate) * ((t_us - t0) * 1e-6)
+        odometry.add(t_us, odometry.v[-1] + step, rate)
+        if rate is not None and v0 is not None and np.linalg.norm(ned - p0 - step) > self.jump_tolerance_m:
             samples.clear_before_last()
+            odometry.clear_before_last()
+            self._height_offset = None
             self.autopilot_resets += 1
 
     def gravity_camera(self, t_us: int) -> np.ndarray | None:
@@ -306,8 +350,8 @@ class MotionModel:
         if att_then is not None and att_now is not None:
             c = self.r_body_camera
             rot = r2 @ c.T @ att_then.T @ att_now @ c
-        pos_then = self._position.at(t2, self.tolerance_us, self.extrapolate_us)
-        pos_now = self._position.at(t, self.tolerance_us, self.extrapolate_us)
+        pos_then = self._odometry.at(t2, self.tolerance_us, self.extrapolate_us)
+        pos_now = self._odometry.at(t, self.tolerance_us, self.extrapolate_us)
         if pos_then is not None and pos_now is not None:
             trans = p2 + self.r_ned_drb.T @ self._heading_correction(t2, r2) @ (pos_now - pos_then)
         return rot, trans

@@ -26,6 +26,15 @@ Quality gate (any failing check fails the frame):
   odometry and gyro over a few seconds are far better than that. Checked once the window holds
   a third of its span (a track just started or relocated is young); without increments, never.
 
+Realignment: a frame that fails the odometry gate alone is aligned once more in the same call,
+from the window's oldest accepted pose carried to it by the autopilot's increments, against the
+current keyframe (no render: the slide was slow, the keyframe is still in view) and gated like a
+tracked frame, the prediction check against that carried pose. If it passes, the tracker
+rewinds to that oldest pose (:meth:`Tracker.rewind`: the later ones slid), takes the frame's
+pose (``TrackResult.realigned``) and asks for a keyframe there, dropping any pending request
+(rendered at a slid pose). A slide then costs no frame: it used to cost a streak of failed
+frames and a relocation with a keyframe render on top.
+
 Covariances are the aligner's Gauss-Newton ones times ``covariance_inflation``: pixel errors
 are not independent (a patch shares its render error, neighbouring pixels their blur), so the
 raw figure is optimistic; on the synthetic fly-by of the tests the errors are 2-4 raw standard
@@ -38,9 +47,13 @@ tell tilt from a sideways shift, and a blurry map biases the pose along that amb
 the prediction's rotation comes from the autopilot's attitude increments (gyro-driven), it is a
 rotation prior of ``rotation_prior_deg`` per axis (:class:`~.aligner.RotationPrior`): over
 ground with little texture the heading otherwise drifts by degrees within a second. When its
-position comes from the autopilot's increments, the predicted camera height is a prior of
+position comes from the autopilot's increments, the camera height is a prior of
 ``height_prior_m`` (:class:`~.aligner.HeightPrior`): a nadir view sees height only through
-image scale, and the fit otherwise slid metres along the optical axis on a blurry map.
+image scale, and the fit otherwise slid metres along the optical axis on a blurry map. The
+height is the motion model's anchored one (:meth:`MotionModel.anchored_down`: the autopilot's
+height plus a long-run offset), the prediction's only until an offset exists: a prior chained
+from the last estimate lets a slide of 0.1 m per frame through (4 m in 4.7 s on the demo flight).
+Relocations use it too.
 
 Catching up (:meth:`Tracker.relocate`): a global fix takes seconds to tens of seconds, so the
 next frame is far from the fix's keyframe. The caller predicts the frame's pose over the gap
@@ -69,7 +82,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -156,7 +169,9 @@ class TrackResult:
     (6, 6) (:mod:`.covariance` conventions, inflated); ``alignment`` the aligner's statistics;
     ``keyframe_renewed`` (rendered inline) / ``keyframe_requested`` (a new :class:`KeyframeRequest`);
     ``timings_s`` seconds per stage (``pyramid``, ``align``, ``keyframe``; :meth:`Tracker.relocate`: ``align``
-    over all its starts, ``keyframe``).
+    over all its starts, ``keyframe``; a realignment adds ``realign``); ``realigned``: the pose
+    is the realignment's from the carried odometry (see the module docstring);
+    ``realign_failures``: the gates a realignment failed on (empty when none was tried or it passed).
     """
 
     t_us: int
@@ -171,6 +186,8 @@ class TrackResult:
     keyframe_renewed: bool
     keyframe_requested: bool
     timings_s: dict[str, float]
+    realigned: bool = False
+    realign_failures: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -276,15 +293,37 @@ class Tracker:
         prediction = self.predict(t_us)
         pyramid = self.pyramid(image)
         t1 = time.perf_counter()
+        out = self._accept(t_us, pyramid, prediction, self._align(t_us, pyramid, prediction), 0.0,
+                           {"pyramid": t1 - t0, "align": time.perf_counter() - t1})
+        if out.failures == ("odometry",):
+            return self._realign(t_us, pyramid, out)
+        return out
+
+    def _align(self, t_us: int, pyramid: Pyramid, prediction: Prediction) -> AlignResult:
+        """Align the frame to the keyframe from ``prediction`` with the tracking priors."""
         cfg = self.config
         rotation = (RotationPrior(prediction.c2w[:, :3], np.radians(cfg.rotation_prior_deg), cfg.covariance_inflation)
                     if prediction.rotation == SOURCE_ATTITUDE else None)
-        down = self.motion.r_ned_drb[2]
-        height = (HeightPrior(down, float(down @ prediction.c2w[:, 3]), cfg.height_prior_m, cfg.covariance_inflation)
-                  if prediction.translation == SOURCE_POSITION else None)
-        result = align(self.keyframe, pyramid, self.camera, prediction.c2w, self.exposure, cfg.align,
-                       gravity_prior(self.motion, cfg, t_us), rotation, height)
-        return self._accept(t_us, pyramid, prediction, result, 0.0, {"pyramid": t1 - t0, "align": time.perf_counter() - t1})
+        return align(self.keyframe, pyramid, self.camera, prediction.c2w, self.exposure, cfg.align,
+                     gravity_prior(self.motion, cfg, t_us), rotation, self._height_prior(t_us, prediction))
+
+    def _realign(self, t_us: int, pyramid: Pyramid, failed: TrackResult) -> TrackResult:
+        """The realignment of a frame that failed the odometry gate alone (see the module
+        docstring); ``failed`` when it fails too."""
+        t0 = time.perf_counter()
+        t_ref, c2w_ref = self._history[0]
+        carried = self.motion.carry(t_ref, c2w_ref, t_us)
+        prediction = Prediction(t_us, carried, SOURCE_ATTITUDE, SOURCE_POSITION)
+        result = self._align(t_us, pyramid, prediction)
+        cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
+        failures = self._gate(result, cov_cam, prediction) + self._odometry_gate(t_us, result.c2w)
+        if failures:
+            return replace(failed, realign_failures=failures)
+        self.rewind(t_us)
+        self.request = None
+        out = self._accept(t_us, pyramid, prediction, result, 0.0,
+                           {**failed.timings_s, "realign": time.perf_counter() - t0}, renew=True)
+        return replace(out, realigned=True)
 
     def relocate(self, t_us: int, pyramid: Pyramid, keyframe: Keyframe, prediction: Prediction) -> TrackResult:
         """Catch up after a slow global fix (see the module docstring): install ``keyframe``
@@ -296,16 +335,27 @@ class Tracker:
         self.set_keyframe(keyframe)
         self._history.clear()  # the relocated pose starts a new odometry window
         gravity = gravity_prior(self.motion, self.config, t_us)
+        height = self._height_prior(t_us, prediction)
         radius = self.config.relocate_radius_m
         candidates = []
         for offset in self._search_offsets():
             start = prediction.c2w.copy()
             start[:, 3] += offset
-            result = align(keyframe, pyramid, self.camera, start, self.exposure, self.config.align, gravity)
+            result = align(keyframe, pyramid, self.camera, start, self.exposure, self.config.align, gravity, None, height)
             cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
             candidates.append((bool(self._gate(result, cov_cam, prediction, radius)), result.rms, len(candidates), result))
         best = min(candidates, key=lambda c: c[:3])[3]  # passing the gate first, then the lowest RMS
         return self._accept(t_us, pyramid, prediction, best, radius, {"align": time.perf_counter() - t0}, renew=True)
+
+    def _height_prior(self, t_us: int, prediction: Prediction) -> HeightPrior | None:
+        """The camera-height prior at ``t_us`` (see the module docstring), or ``None`` when the
+        prediction's position is not the autopilot's."""
+        if prediction.translation != SOURCE_POSITION:
+            return None
+        down = self.motion.r_ned_drb[2]
+        anchored = self.motion.anchored_down(t_us)
+        height = float(down @ prediction.c2w[:, 3]) if anchored is None else anchored
+        return HeightPrior(down, height, self.config.height_prior_m, self.config.covariance_inflation)
 
     def _search_offsets(self) -> list[np.ndarray]:
         """Start offsets (metric DRB metres) of :meth:`relocate`: the prediction first, then a

@@ -90,3 +90,33 @@ def test_velocity_aiding_dead_reckons_then_the_first_pose_snaps() -> None:
     assert f.position_initialised
     np.testing.assert_allclose(after.position_ned_m, [100.5, 50.0, -70.0], atol=0.1)  # 100 ms on at 5 m/s
     assert abs(after.yaw_rad - 0.01) < math.radians(0.1)
+
+
+def test_barometer_as_height_source_keeps_the_height_off_the_poses() -> None:
+    """Poses fused north/east only (``height=False``) beside barometric heights: a pose stream
+    whose height slides 4 m leaves the filter at the barometer's height, while the same stream
+    fused in 3D pulls it; the horizontal follows the poses either way, and a reset snaps north
+    and east only."""
+    finals = {}
+    for height in (True, False):
+        rng = np.random.default_rng(2)
+        f = NavFilter()
+        for k in range(500):  # 10 s north at 5 m/s at 50 m; the poses' height slides up 1 m/s from 5 s
+            t = k * STEP_US
+            f.predict(t, rng.normal(0.0, 0.05, 3), 0.0)
+            truth = np.array([5.0 * t * 1e-6, 0.0, -50.0])
+            if k % 5 == 0:
+                f.fuse_velocity(SPEED + rng.normal(0.0, 0.1, 3), 0.1)
+                if not height:
+                    f.fuse_height(-50.0 + rng.normal(0.0, 0.15), 0.15)
+            if k % 4 == 0:
+                slide = np.array([0.0, 0.0, -min(max(t * 1e-6 - 5.0, 0.0), 4.0)])
+                outcome = f.fuse_pose(t, truth + slide + rng.normal(0.0, 0.2, 3), None, 0.4, 0.1, reset=False, height=height)
+                assert outcome != "gated" or height  # 3D, the sliding height may trip the vertical gate
+        finals[height] = f.estimate().position_ned_m - truth
+    assert abs(finals[False][2]) < 0.3 and finals[True][2] < -1.0, finals
+    assert np.all(np.abs(finals[False][:2]) < 0.3)
+    f.fuse_height(-50.0, 0.15)
+    assert f.fuse_pose(f.estimate().t_us, np.array([0.0, 10.0, -80.0]), None, 0.4, 0.1, reset=True, height=False) == "reset"
+    np.testing.assert_allclose(f.estimate().position_ned_m[:2], [0.0, 10.0], atol=1e-9)
+    assert abs(f.estimate().position_ned_m[2] + 50.0) < 0.5
