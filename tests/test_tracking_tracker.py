@@ -140,10 +140,10 @@ def test_relocate_catches_up_from_a_predicted_pose(offset_m, ok):
         assert out.failures and tracker.motion.last[0] == 0  # no pose, no estimate
 
 
-def test_the_autopilot_height_increment_is_a_height_prior(monkeypatch):
+def test_the_autopilot_height_is_a_height_prior(monkeypatch):
     """With the prediction's position from the autopilot's increments, the aligner gets the
-    predicted camera height (along the map's down axis) as a prior of ``height_prior_m``; with a
-    constant-velocity or held prediction it gets none."""
+    camera height along the map's down axis as a prior of ``height_prior_m`` (chained until the
+    height offset exists, then anchored); with a constant-velocity or held prediction none."""
     import latitude_edge.tracking.tracker as module
 
     seen = []
@@ -204,6 +204,28 @@ def test_rewind_restarts_the_motion_model_from_the_odometry_windows_oldest_pose(
     t_us, c2w = tracker.motion.last
     assert t_us == FRAME_US and pose_difference(c2w, pose(1))[0] < 0.25
     assert tracker.predict(4 * FRAME_US).translation == SOURCE_POSITION
+
+
+@pytest.mark.parametrize("autopilot_moves, ok", [(True, True), (False, False)])
+def test_relocate_keeps_the_odometry_window(autopilot_moves, ok):
+    """A catch-up six frames (5 m) on from the fix is checked against the fix carried by the
+    autopilot's increments: when they say the vehicle moved, the relocated pose agrees; when they
+    say it hovered, the pose the image gives is 5 m from the carried fix, an ``odometry`` failure."""
+    config = replace(CONFIG, relocate_radius_m=2.0, relocate_spacing_m=1.0, odometry_window_s=0.3,
+                     odometry_gate_m=1.0, odometry_gate_fraction=0.0)
+    motion = MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT)
+    for k in range(8):
+        _feed_autopilot(motion, k, position_of=k if autopilot_moves else 0)
+    tracker = Tracker(CAMERA, ray_source(config.keyframe), config, motion)
+    tracker.start(0, frame(0)[0], pose(0))
+    predicted = pose(6).copy()
+    predicted[:, 3] += (0.8, -0.6, 0.0)
+    pyramid = tracker.pyramid(frame(6)[0])
+    out = tracker.relocate(6 * FRAME_US, pyramid, tracker.source(CAMERA, predicted, pyramid),
+                           Prediction(6 * FRAME_US, predicted, SOURCE_HOLD, SOURCE_POSITION))
+    assert out.ok is ok and (("odometry" in out.failures) is not ok), out.failures
+    if ok:
+        assert pose_difference(out.c2w, pose(6))[0] < 0.25
 
 
 @pytest.mark.parametrize("second_fit_slides, ok", [(False, True), (True, False)])

@@ -102,6 +102,7 @@ class Daemon:
             "timing_ms": timing,
             "last_pose": last_pose,
             "mavlink": None if mav is None else mav.snapshot(),
+            "localiser": self._localiser.status() if hasattr(self._localiser, "status") else None,
         }
 
     def _count(self, key: str, n: int = 1) -> None:

@@ -48,7 +48,8 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
 - *Tracking*: motion-model prediction (constant velocity, refined by the autopilot's ATTITUDE /
   LOCAL_POSITION_NED when :meth:`on_mavlink_message` is fed) -> :meth:`Tracker.track` against
   the current keyframe (a frame realigned from the odometry, ``TrackResult.realigned``, is
-  counted as ``realigned`` and cancels a pending renewal: it was asked for at a slid pose)
+  counted as ``realigned``; its renewal replaces a queued one, while a render under way is
+  left to finish: cancelling it at every realignment starved the track of keyframes)
   -> ``FixKind.TRACK`` with the tracker's Hessian covariance and
   ``residual`` = the alignment's mean squared luma residual; ``prior_c2w`` is ``None``. A
   failed frame gives ``None``. Keyframe renewal is out of line: the tracker's request is
@@ -426,17 +427,17 @@ class PipelineLocaliser:
     def _track(self, frame: Frame, t0: float) -> LocalisationResult | None:
         tracker = self._tracker
         out = tracker.track(frame.capture_usec, frame.image)
-        if out.realigned:  # a renewal asked for before it would be rendered at a slid pose
-            self._generation = self._worker.cancel()
+        if out.realigned:
             self._count("realigned")
         if out.keyframe_requested:
             self._submit_renewal()
         if not out.ok:
             moved_m, turned_deg = pose_difference(out.candidate_c2w, out.prediction.c2w)
             realign = f" (realigned from the odometry: {'+'.join(out.realign_failures)})" if out.realign_failures else ""
+            kf_m, kf_deg = pose_difference(tracker.keyframe.c2w, out.prediction.c2w)
             return self._tracking_failed("tracking", out.failures, f"{realign}; {moved_m:.2f} m / {turned_deg:.2f} deg from the prediction "
                                          f"({out.prediction.translation}, {out.prediction.rotation}), RMS {out.alignment.rms:.3f}, "
-                                         f"gain {out.alignment.exposure[0]:.2f}")
+                                         f"gain {out.alignment.exposure[0]:.2f}, keyframe {kf_m:.1f} m / {kf_deg:.1f} deg away")
         self._on_verified()
         self._count("tracked")
         timing = {**{k: 1e3 * v for k, v in out.timings_s.items()}, "total": 1e3 * (time.perf_counter() - t0)}

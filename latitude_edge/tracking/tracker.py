@@ -31,8 +31,8 @@ from the window's oldest accepted pose carried to it by the autopilot's incremen
 current keyframe (no render: the slide was slow, the keyframe is still in view) and gated like a
 tracked frame, the prediction check against that carried pose. If it passes, the tracker
 rewinds to that oldest pose (:meth:`Tracker.rewind`: the later ones slid), takes the frame's
-pose (``TrackResult.realigned``) and asks for a keyframe there, dropping any pending request
-(rendered at a slid pose). A slide then costs no frame: it used to cost a streak of failed
+pose (``TrackResult.realigned``) and asks for a keyframe there, replacing any pending request
+(asked for at a slid pose). A slide then costs no frame: it used to cost a streak of failed
 frames and a relocation with a keyframe render on top.
 
 Covariances are the aligner's Gauss-Newton ones times ``covariance_inflation``: pixel errors
@@ -63,7 +63,10 @@ around the prediction (horizontal offsets ``relocate_spacing_m`` apart within
 ``relocate_radius_m``: the odometry's error grows with the distance flown, the aligner's basin
 does not), keeps the best (passing the gate first, then the lowest RMS: a start may slide
 into a wrong, out-of-view-trimmed minimum) and gates it like a tracked frame, the prediction
-check widened by the search radius. An accepted catch-up always asks for a keyframe at its
+check widened by the search radius. The odometry window is kept: its oldest pose (the fix's, or
+the one a relock rewound to) carried to the frame bounds the candidates as it bounds tracked
+frames, so a start metres off that settles in a wrong minimum with a low RMS (a relock came
+back 3.3 m off that way on the demo flight) fails the odometry check instead of winning. An accepted catch-up always asks for a keyframe at its
 pose: the one it aligned to was rendered at the prediction, metres off, and aligning later
 frames to a blurry-map keyframe rendered away from the truth biases them.
 
@@ -333,7 +336,6 @@ class Tracker:
             raise RuntimeError("tracker: call start() with a global fix before relocate()")
         t0 = time.perf_counter()
         self.set_keyframe(keyframe)
-        self._history.clear()  # the relocated pose starts a new odometry window
         gravity = gravity_prior(self.motion, self.config, t_us)
         height = self._height_prior(t_us, prediction)
         radius = self.config.relocate_radius_m
@@ -343,7 +345,8 @@ class Tracker:
             start[:, 3] += offset
             result = align(keyframe, pyramid, self.camera, start, self.exposure, self.config.align, gravity, None, height)
             cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
-            candidates.append((bool(self._gate(result, cov_cam, prediction, radius)), result.rms, len(candidates), result))
+            failures = self._gate(result, cov_cam, prediction, radius) + self._odometry_gate(t_us, result.c2w)
+            candidates.append((bool(failures), result.rms, len(candidates), result))
         best = min(candidates, key=lambda c: c[:3])[3]  # passing the gate first, then the lowest RMS
         return self._accept(t_us, pyramid, prediction, best, radius, {"align": time.perf_counter() - t0}, renew=True)
 
