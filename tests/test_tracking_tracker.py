@@ -206,28 +206,6 @@ def test_rewind_restarts_the_motion_model_from_the_odometry_windows_oldest_pose(
     assert tracker.predict(4 * FRAME_US).translation == SOURCE_POSITION
 
 
-@pytest.mark.parametrize("autopilot_moves, ok", [(True, True), (False, False)])
-def test_relocate_keeps_the_odometry_window(autopilot_moves, ok):
-    """A catch-up six frames (5 m) on from the fix is checked against the fix carried by the
-    autopilot's increments: when they say the vehicle moved, the relocated pose agrees; when they
-    say it hovered, the pose the image gives is 5 m from the carried fix, an ``odometry`` failure."""
-    config = replace(CONFIG, relocate_radius_m=2.0, relocate_spacing_m=1.0, odometry_window_s=0.3,
-                     odometry_gate_m=1.0, odometry_gate_fraction=0.0)
-    motion = MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT)
-    for k in range(8):
-        _feed_autopilot(motion, k, position_of=k if autopilot_moves else 0)
-    tracker = Tracker(CAMERA, ray_source(config.keyframe), config, motion)
-    tracker.start(0, frame(0)[0], pose(0))
-    predicted = pose(6).copy()
-    predicted[:, 3] += (0.8, -0.6, 0.0)
-    pyramid = tracker.pyramid(frame(6)[0])
-    out = tracker.relocate(6 * FRAME_US, pyramid, tracker.source(CAMERA, predicted, pyramid),
-                           Prediction(6 * FRAME_US, predicted, SOURCE_HOLD, SOURCE_POSITION))
-    assert out.ok is ok and (("odometry" in out.failures) is not ok), out.failures
-    if ok:
-        assert pose_difference(out.c2w, pose(6))[0] < 0.25
-
-
 @pytest.mark.parametrize("second_fit_slides, ok", [(False, True), (True, False)])
 def test_a_frame_failing_the_odometry_alone_is_realigned_from_the_carried_pose(monkeypatch, second_fit_slides, ok):
     """Frame 3's fit from the prediction is made to slide 1.5 m sideways (past the 1 m odometry

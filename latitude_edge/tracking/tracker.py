@@ -63,10 +63,10 @@ around the prediction (horizontal offsets ``relocate_spacing_m`` apart within
 ``relocate_radius_m``: the odometry's error grows with the distance flown, the aligner's basin
 does not), keeps the best (passing the gate first, then the lowest RMS: a start may slide
 into a wrong, out-of-view-trimmed minimum) and gates it like a tracked frame, the prediction
-check widened by the search radius. The odometry window is kept: its oldest pose (the fix's, or
-the one a relock rewound to) carried to the frame bounds the candidates as it bounds tracked
-frames, so a start metres off that settles in a wrong minimum with a low RMS (a relock came
-back 3.3 m off that way on the demo flight) fails the odometry check instead of winning. An accepted catch-up always asks for a keyframe at its
+check widened by the search radius; the relocated pose starts a new odometry window (the
+window's oldest pose, which a relock rewinds to, may itself be off: checking the relocation
+against it made relocks fail over and over in the demo flights, and tracks drop to a global
+fix). An accepted catch-up always asks for a keyframe at its
 pose: the one it aligned to was rendered at the prediction, metres off, and aligning later
 frames to a blurry-map keyframe rendered away from the truth biases them.
 
@@ -336,6 +336,7 @@ class Tracker:
             raise RuntimeError("tracker: call start() with a global fix before relocate()")
         t0 = time.perf_counter()
         self.set_keyframe(keyframe)
+        self._history.clear()  # the relocated pose starts a new odometry window
         gravity = gravity_prior(self.motion, self.config, t_us)
         height = self._height_prior(t_us, prediction)
         radius = self.config.relocate_radius_m
@@ -345,8 +346,7 @@ class Tracker:
             start[:, 3] += offset
             result = align(keyframe, pyramid, self.camera, start, self.exposure, self.config.align, gravity, None, height)
             cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
-            failures = self._gate(result, cov_cam, prediction, radius) + self._odometry_gate(t_us, result.c2w)
-            candidates.append((bool(failures), result.rms, len(candidates), result))
+            candidates.append((bool(self._gate(result, cov_cam, prediction, radius)), result.rms, len(candidates), result))
         best = min(candidates, key=lambda c: c[:3])[3]  # passing the gate first, then the lowest RMS
         return self._accept(t_us, pyramid, prediction, best, radius, {"align": time.perf_counter() - t0}, renew=True)
 
