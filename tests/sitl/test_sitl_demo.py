@@ -109,8 +109,9 @@ CI_FLIGHT = ("--mission", "demo", "--duration", "140")
 #: autopilot first fuses our pose): a global fix then costs 20-25 s. What the test bounds is the
 #: silence after the first fix: no gap longer than MAX_GAP_S (one global fix), at most
 #: MAX_SILENT_FRACTION of the time in gaps. Set on the previous 18 dB map (runs that kept their
-#: track: 5-17 %; one loss: 38 %); on the 20 dB map the five demo flights kept their track, with
-#: gaps of at most 1.3 s (docs/results/demo-flight).
+#: track: 5-17 %; one loss: 38 %); on the 20 dB map most demo flights keep their track with gaps of
+#: at most 1.4 s, and on the machine's slow spells some lose it once (a 26 s global fix;
+#: docs/results/demo-flight).
 TOLERATED_RULES = {"9"}
 MAX_SILENT_FRACTION = 0.5
 MAX_GAP_S = 30.0
