@@ -319,6 +319,8 @@ class Tracker:
         prediction = Prediction(t_us, carried, SOURCE_ATTITUDE, SOURCE_POSITION)
         result = self._align(t_us, pyramid, prediction)
         cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
+        # Gated before the rewind, so that a failure leaves the state untouched; after it, _accept's
+        # own check compares with the same oldest pose and gives the same verdict.
         failures = self._gate(result, cov_cam, prediction) + self._odometry_gate(t_us, result.c2w)
         if failures:
             return replace(failed, realign_failures=failures)
