@@ -54,9 +54,11 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   ``residual`` = the alignment's mean squared luma residual; ``prior_c2w`` is ``None``. A
   failed frame gives ``None``. Keyframe renewal is out of line: the tracker's request is
   rendered on the :class:`~.keyframes.KeyframeWorker` thread and installed at the start of a
-  later frame; it is rendered at the motion model's pose one renewal lag (request -> install,
-  a running mean, at most 2 s) after the request, so that it lies near the vehicle once
-  installed (under load a render takes about a second: 5-7 m at the demo's speed).
+  later frame. It is rendered at the requesting frame's verified pose, with that frame as the
+  guide that picks its pixels: a keyframe rendered ahead, at the motion model's pose one
+  renewal lag later, has its pixels picked on a view they are no longer in, and in an offline
+  replay of the demo video with a 1 s lag it tracked at 0.34 m mean against 0.13 m for the
+  requesting pose (0.12 m with no lag).
 
 The daemon decides resets: a GLOBAL result is a re-acquisition, whether the daemon is
 ACQUIRING again or still TRACKING (its ``lost_after`` above ``failures_before_relocalise``); it
@@ -101,8 +103,6 @@ from .map_view import MapView
 from .options import PipelineOptions
 
 
-#: The most a keyframe renewal is rendered ahead of its request (microseconds of flight).
-_MAX_RENEWAL_LEAD_US = 2_000_000
 #: How long after the last verified pose a relock may start from the constant-velocity
 #: prediction when the autopilot's increments do not cover the gap (e.g. across the reset of its
 #: estimate when it first fuses our pose): about a second of steady flight extrapolates to well
@@ -263,7 +263,7 @@ class PipelineLocaliser:
         if keyframe is not None:
             self._tracker.set_keyframe(keyframe)
             self._count("keyframes_renewed")
-            lag = min(max(now_us - self._renewal_requested_us, 0), _MAX_RENEWAL_LEAD_US)
+            lag = max(now_us - self._renewal_requested_us, 0)
             self._renewal_lag_us = round(0.5 * (self._renewal_lag_us + lag))
 
     def _acquire(self, frame: Frame, control: ProcessControl, t0: float) -> LocalisationResult | None:
@@ -444,15 +444,12 @@ class PipelineLocaliser:
         return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
 
     def _submit_renewal(self) -> None:
-        """Hand the tracker's keyframe request to the worker. It is rendered where the vehicle
-        will be once installed (the last renewals' lag ahead, motion model), not where it was
-        asked for: under load a render takes a second, i.e. 5-7 m at the demo's speed. Pixels are
-        still chosen on the request's frame."""
+        """Hand the tracker's keyframe request to the worker: rendered at the request's verified
+        pose, its frame the guide (see the module docstring for why not ahead)."""
         tracker = self._tracker
         request = tracker.request
-        ahead = tracker.motion.predict(request.t_us + self._renewal_lag_us).c2w if self._renewal_lag_us else request.c2w
         self._renewal_requested_us = request.t_us
-        self._worker.submit(self._generation, self._render_job(tracker.camera, ahead, request.guide))
+        self._worker.submit(self._generation, self._render_job(tracker.camera, request.c2w, request.guide))
 
     def _render(self, camera: PinholeCamera, c2w: np.ndarray, guide: Pyramid, appearance: int | torch.Tensor,
                 poll: Callable[[], None]) -> Keyframe:
