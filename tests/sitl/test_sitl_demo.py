@@ -141,7 +141,9 @@ def test_ci_flight_with_the_demo_assets(demo_assets: Path, tmp_path: Path) -> No
     assert silent <= MAX_SILENT_FRACTION and longest_s <= MAX_GAP_S, (silent, longest_s)
     assert s["vpe_position_error_m"]["p95"] < TRUTH_TOLERANCE_M and s["vpe_position_error_m"]["mean"] < 2.0
     assert s["vpe_yaw_error_deg"]["p95"] < 5.0
-    assert report["daemon_status"]["counters"]["poses_sent"] == s["poses"]
+    # The status is read right after the camera stops, while the daemon may still be sending the
+    # pose of the frame in hand: the autopilot then counts that one more.
+    assert 0 <= s["poses"] - report["daemon_status"]["counters"]["poses_sent"] <= 1
 
 
 def test_run_config_makes_paths_absolute_and_adds_the_launch_point(tmp_path: Path) -> None:
