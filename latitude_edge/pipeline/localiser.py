@@ -49,7 +49,8 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   LOCAL_POSITION_NED when :meth:`on_mavlink_message` is fed) -> :meth:`Tracker.track` against
   the current keyframe (a frame realigned from the odometry, ``TrackResult.realigned``, is
   counted as ``realigned``; its renewal replaces a queued one, while a render under way is
-  left to finish: cancelling it at every realignment starved the track of keyframes)
+  left to finish: cancelling it showed no gain in the demo flights and leaves no renewal
+  finished while realignments come often)
   -> ``FixKind.TRACK`` with the tracker's Hessian covariance and
   ``residual`` = the alignment's mean squared luma residual; ``prior_c2w`` is ``None``. A
   failed frame gives ``None``. Keyframe renewal is out of line: the tracker's request is

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 _P, _V, _BA, _YAW, _BG = slice(0, 3), slice(3, 6), slice(6, 9), 9, 10
+_NORTH_EAST, _DOWN, _VELOCITY = [0, 1], [2], [3, 4, 5]  # state indices of the linear measurements
 _N = 11
 
 
@@ -126,7 +127,7 @@ class NavFilter:
         step = self._history[idx]
         x, p = step.x.copy(), step.p.copy()
         r_pos = position_sigma_m ** 2
-        axes = [0, 1, 2] if height else [0, 1]
+        axes = _NORTH_EAST + _DOWN if height else _NORTH_EAST
         outcome = "fused"
         reset = reset or not self.position_initialised  # the first absolute position snaps position and heading
         if reset:
@@ -191,8 +192,8 @@ class NavFilter:
         if kind == "heading":
             return _update_yaw(x, p, float(value[0]), sigma ** 2)
         if kind == "height":
-            return _update_linear(x, p, [2], value, sigma ** 2)
-        return _update_linear(x, p, [3, 4, 5], value, sigma ** 2)
+            return _update_linear(x, p, _DOWN, value, sigma ** 2)
+        return _update_linear(x, p, _VELOCITY, value, sigma ** 2)
 
     def estimate(self) -> Estimate | None:
         """The current estimate, or ``None`` until a position has been fused (or, with velocity
