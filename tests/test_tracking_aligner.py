@@ -42,6 +42,15 @@ def test_recovers_small_motions_at_60_m(keyframe, k):
     assert result.converged and result.inlier_fraction > 0.7 and result.valid_fraction > 0.9
 
 
+def test_inlier_fraction_counts_only_points_in_view(keyframe):
+    # 5.5 m / 8 deg from the keyframe: a sixth of its points left the view, those in view still fit
+    # (counted over all keyframe points the fraction would be about 0.68).
+    result = align(keyframe, Pyramid.build(frame(6)[0], LEVELS), CAMERA, pose(6), config=ALIGN)
+    err_m, err_deg = pose_difference(result.c2w, pose(6))
+    assert err_m < 0.25 and err_deg < 0.25
+    assert result.valid_fraction < 0.9 and result.inlier_fraction > 0.75
+
+
 def test_default_settings_track_a_480x240_frame():
     # Four levels (8-pixel coarse blocks) for the 6-pixel motion of frame 1 at this resolution.
     rgb, depth = frame(0, CAMERA_480)

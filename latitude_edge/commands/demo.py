@@ -29,7 +29,14 @@ demo regressor: that one is no better than a constant pose (112 m mean error on 
 flight, docs/results/demo-regressor), and a TDLF refinement converges from a few metres, not
 a hundred. ``--prior regressor`` flies the LATITUDE way (regressor prior) instead.
 
-The world process uses one torch thread (rendering), leaving the other core to the daemon.
+Camera frames are pre-rendered by default (``--camera-render prerendered``): the scripted
+flight's views are rendered before takeoff on two worker processes
+(:mod:`latitude_edge.sim.prerender`, scale ``PRERENDER_SCALE``, about a minute for the demo
+mission here) and published at their exposure times. A real camera costs the companion computer
+nothing; rendered live on the same two cores the camera took about 0.7 of one core from the
+daemon and could only afford 0.35 of the resolution (``--camera-render live`` still flies that
+way, at the largest scale that renders within 60 % of a frame period). During the flight the
+world process uses one torch thread, leaving the other core to the daemon.
 """
 
 from __future__ import annotations
@@ -59,6 +66,9 @@ JITTER_BUDGET_MS = 190.0
 TRUTH_TOLERANCE_M = 5.0
 TRUTH_TOLERANCE_DEG = 5.0
 #: How far the launch point given to the daemon is from the truth (a surveyed pad, a compass heading).
+#: Render scale of pre-rendered frames (offline on the demo video, tracking errors at 0.35 / 0.5 /
+#: 0.75 / 1.0 of the resolution: 0.17 / 0.14 / 0.14 / 0.11-0.12 m mean).
+PRERENDER_SCALE = 0.5
 LAUNCH_ERROR_M = (2.0, -2.5, 1.0)
 LAUNCH_ERROR_DEG = 3.0
 _STOP_TIMEOUT_S = 15.0
@@ -75,9 +85,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", type=Path, default=Path("out/demo"), metavar="DIR", help="where report.json/.md, path.png and daemon.log go")
     parser.add_argument("--assets", type=Path, default=ASSETS_DIR, metavar="DIR", help=f"demo assets (default {ASSETS_DIR})")
     parser.add_argument("--camera-rate", type=float, default=15.0, metavar="HZ", help="simulated camera rate (default 15)")
+    parser.add_argument("--camera-render", choices=("prerendered", "live"), default="prerendered",
+                        help="prerendered (default): render the flight's views before takeoff on two processes; "
+                             "live: render each frame during the flight, on the daemon's cores")
     parser.add_argument("--render-scale", type=float, metavar="S",
-                        help="render at S x the camera resolution and resize (default: the largest of 1, 0.75, 0.5, 0.35, 0.25 "
-                             "that renders within 60%% of a frame period here)")
+                        help=f"render at S x the camera resolution and resize (default: {PRERENDER_SCALE:g} pre-rendered; live, the "
+                             "largest of 1, 0.75, 0.5, 0.35, 0.25 that renders within 60%% of a frame period here)")
     parser.add_argument("--startup-timeout", type=float, default=300.0, metavar="S", help="how long the daemon may take to come up")
     parser.add_argument("--prior", choices=("launch", "regressor"), default="launch",
                         help="the first fix's prior: the launch point (default) or the regressor")
@@ -116,6 +129,19 @@ def load_assets(assets: Path):
     if not cfg.camera.configured:
         raise UserError(f"{cfg.source}: [camera]: required by the demo (the simulated camera renders this calibration)")
     return cfg
+
+
+class _PrerenderProgress:
+    """``progress(done, total)`` for the pre-render: a line at every further 10 %."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self._stream, self._next = stream, 0.1
+
+    def __call__(self, done: int, total: int) -> None:
+        if done >= self._next * total:
+            print(f"demo: pre-rendered {done}/{total} views", file=self._stream, flush=True)
+            while self._next * total <= done:
+                self._next += 0.1
 
 
 class StatusLine:
@@ -213,10 +239,18 @@ def run(args: argparse.Namespace) -> int:
                             _launch(trajectory) if args.prior == "launch" else None)
     print(f"demo: mission {args.mission} ({duration:.0f} s), autopilot {args.autopilot}, assets {assets}, first-fix prior {args.prior}",
           file=sys.stderr)
-    with World(cfg, trajectory, CameraOptions(args.camera_rate, args.render_scale), emulator) as world:
+    if args.camera_render == "prerendered":
+        camera = CameraOptions(args.camera_rate, args.render_scale or PRERENDER_SCALE, prerender_s=duration)
+        print(f"demo: pre-rendering the camera's {duration:.0f} s of views at scale {camera.render_scale:g} on "
+              f"{camera.prerender_workers} processes", file=sys.stderr)
+    else:
+        camera = CameraOptions(args.camera_rate, args.render_scale)
+    with World(cfg, trajectory, camera, emulator, prerender_progress=_PrerenderProgress(sys.stderr)) as world:
         pub = world.publisher
-        print(f"demo: camera {pub.camera.width}x{pub.camera.height} at {pub.rate_hz:g} Hz, rendered at scale {pub.render_scale:g} "
-              f"({world.render_ms:.0f} ms per frame here)", file=sys.stderr)
+        how = (f"pre-rendered in {world.prerender_s:.0f} s, {world.render_ms:.0f} ms per view per process" if world.prerender_s
+               else f"rendered live, {world.render_ms:.0f} ms per frame here")
+        print(f"demo: camera {pub.camera.width}x{pub.camera.height} at {pub.rate_hz:g} Hz, scale {pub.render_scale:g} ({how})",
+              file=sys.stderr)
         mavlink = world.mavlink_connection if emulator is not None else args.mavlink
         cmd = _serve_command(daemon_cfg, world.zenoh_endpoint, f"tcp/127.0.0.1:{free_port()}", mavlink)
         with log_path.open("w") as log:

@@ -33,7 +33,6 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import zenoh
 
@@ -42,8 +41,9 @@ from ..config import MountSection
 from ..frames import GeoReference
 from ..links import frame_codec, ros_cdr
 from .city import City
-from .city_renderer import render_rgbd
+from .camera_view import fit_to_camera, render_view
 from .lighting import Lighting
+from .prerender import RenderedView
 from .sim_clock import SimClock
 from .vehicle import Trajectory
 
@@ -62,16 +62,6 @@ def camera_c2w(position_ned_m: np.ndarray, r_ned_body: np.ndarray, mount: MountS
     r = r_drb_ned @ r_ned_body @ np.asarray(mount.r_body_camera, dtype=np.float64)
     t = r_drb_ned @ (np.asarray(position_ned_m, dtype=np.float64) + r_ned_body @ np.asarray(mount.t_body_camera_m, dtype=np.float64))
     return np.concatenate([r, t[:, None]], 1)
-
-
-def render_view(city: City, camera: PinholeCamera, c2w: np.ndarray, lighting: Lighting, render_scale: float = 1.0) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of ``camera`` at ``c2w``, rendered at ``render_scale`` x the size."""
-    cam = camera if render_scale == 1.0 else camera.scaled(render_scale)
-    rgb, _ = render_rgbd(city, cam, c2w, lighting)
-    image = np.round(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8)
-    if (cam.width, cam.height) != (camera.width, camera.height):
-        image = cv2.resize(image, (camera.width, camera.height), interpolation=cv2.INTER_LINEAR)
-    return image
 
 
 def encode_payload(fmt: str, seq: int, capture_usec: int, camera: PinholeCamera, image: np.ndarray, frame_id: str = "camera") -> bytes:
@@ -156,6 +146,7 @@ class CameraPublisher:
         self.skipped_ticks = 0
         self.garbage_sent: list[str] = []
         self._render_ema_us: float | None = None
+        self._views: dict[int, RenderedView] | None = None
         self._queue: queue.Queue = queue.Queue(maxsize=LOOKAHEAD_FRAMES)
         self._threads = [threading.Thread(target=self._render_loop, name="camera-render", daemon=True),
                          threading.Thread(target=self._publish_loop, name="camera-publish", daemon=True)]
@@ -170,6 +161,29 @@ class CameraPublisher:
             render_view(self._city, self.camera, c2w, self._lighting, self.render_scale)
             self._render_ema_us = (time.perf_counter() - t0) * 1e6
         return self._render_ema_us / 1000.0
+
+    def view_poses(self, duration_s: float) -> list[tuple[int, np.ndarray]]:
+        """``(tick, camera c2w)`` of every tick the camera exposes in the first ``duration_s``
+        seconds of flight, plus the render-ahead margin (ticks in ``off`` intervals excluded)."""
+        last = int(np.ceil(duration_s * 1e6 / self._period_us)) + LOOKAHEAD_FRAMES
+        poses = []
+        for k in range(last + 1):
+            if not self._is_off(k * self._period_us):
+                state = self._trajectory.state(k * self._period_us)
+                poses.append((k, camera_c2w(state.position_ned_m, state.r_ned_body, self._mount, self._geo)))
+        return poses
+
+    def use_views(self, views: dict[int, RenderedView]) -> None:
+        """Publish these pre-rendered views (by tick, at :attr:`render_scale`; see
+        :mod:`.prerender`) instead of rendering live; the camera stops after the last one."""
+        if self._threads[0].is_alive():
+            raise RuntimeError("CameraPublisher.use_views: call it before start()")
+        expected = self.camera.scaled(self.render_scale) if self.render_scale != 1.0 else self.camera
+        for k, view in views.items():
+            if view.image.shape != (expected.height, expected.width, 3) or view.image.dtype != np.uint8:
+                raise ValueError(f"pre-rendered view {k}: expected ({expected.height}, {expected.width}, 3) uint8 at render "
+                                 f"scale {self.render_scale:g}, got {view.image.shape} {view.image.dtype}")
+        self._views = dict(views)
 
     def choose_render_scale(self, budget_ms: float, scales: Sequence[float] = RENDER_SCALES) -> float:
         """Use the largest of ``scales`` whose warm-up render takes at most ``budget_ms`` (else
@@ -204,7 +218,7 @@ class CameraPublisher:
             return {"frames": len(self.frames), "skipped_ticks": self.skipped_ticks, "garbage": len(self.garbage_sent),
                     "render_ms_p50": float(np.percentile(render, 50)) if render.size else None,
                     "render_ms_p95": float(np.percentile(render, 95)) if render.size else None,
-                    "rate_hz": self.rate_hz, "render_scale": self.render_scale}
+                    "rate_hz": self.rate_hz, "render_scale": self.render_scale, "prerendered": self._views is not None}
 
     def _is_off(self, sim_us: int) -> bool:
         return any(a <= sim_us < b for a, b in self._off)
@@ -226,21 +240,34 @@ class CameraPublisher:
             if self._is_off(sim_us):
                 k += 1
                 continue
-            state = self._trajectory.state(sim_us)
             t0 = time.perf_counter()
-            image = render_view(self._city, self.camera, camera_c2w(state.position_ned_m, state.r_ned_body, self._mount, self._geo),
-                                self._lighting, self.render_scale)
+            view = self._view(k)
+            if view is None:
+                return  # the pre-rendered footage ends here
+            image, render_ms = view
             capture = self._clock.daemon_us(sim_us)
             payload = encode_payload(self.frame_format, k, capture, self.camera, image)
-            render_us = (time.perf_counter() - t0) * 1e6
-            self._render_ema_us = render_us if self._render_ema_us is None else (1 - _EMA) * self._render_ema_us + _EMA * render_us
+            cost_us = (time.perf_counter() - t0) * 1e6  # what delays this tick's frame, for the scheduler
+            self._render_ema_us = cost_us if self._render_ema_us is None else (1 - _EMA) * self._render_ema_us + _EMA * cost_us
             while not self._stop.is_set():
                 try:
-                    self._queue.put((k, capture, payload, render_us / 1000.0), timeout=0.05)
+                    self._queue.put((k, capture, payload, render_ms), timeout=0.05)
                     break
                 except queue.Full:
                     continue
             k = self._next_tick(k)
+
+    def _view(self, k: int) -> tuple[np.ndarray, float] | None:
+        """Tick ``k``'s image (camera size) and its render time (ms): pre-rendered if views were
+        given (``None`` past their end), else rendered now."""
+        if self._views is not None:
+            view = self._views.get(k)
+            return None if view is None else (fit_to_camera(view.image, self.camera), view.render_ms)
+        state = self._trajectory.state(k * self._period_us)
+        t0 = time.perf_counter()
+        image = render_view(self._city, self.camera, camera_c2w(state.position_ned_m, state.r_ned_body, self._mount, self._geo),
+                            self._lighting, self.render_scale)
+        return image, (time.perf_counter() - t0) * 1e3
 
     def _publish_loop(self) -> None:
         """Release each rendered frame ``readout_ms`` after its exposure; drop it when too late."""

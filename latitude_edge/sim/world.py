@@ -37,6 +37,7 @@ from .camera_publisher import FRAME_FORMATS, CameraPublisher, FrameRecord
 from .city import City
 from .emulator_ekf import heading_error_deg
 from .lighting import Lighting
+from .prerender import prerender_views
 from .sim_clock import SimClock
 from .vehicle import Trajectory
 from .vpe_rules import Truth, VpeRuleParams
@@ -71,6 +72,9 @@ class CameraOptions:
 
     ``render_scale = None``: the largest scale whose render takes at most ``render_budget``
     of a frame period on this machine (measured once before the flight).
+    ``prerender_s > 0``: the views of the first ``prerender_s`` seconds of flight are rendered
+    before it on ``prerender_workers`` processes (:mod:`.prerender`) and the camera stops
+    after them; ``render_scale`` must then be given.
     """
 
     rate_hz: float = 10.0
@@ -78,6 +82,14 @@ class CameraOptions:
     readout_ms: float = 20.0
     lighting_seed: int = 0
     render_budget: float = 0.6
+    prerender_s: float = 0.0
+    prerender_workers: int = 2
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.prerender_s) and self.prerender_s >= 0):
+            raise ValueError(f"camera prerender_s: expected seconds >= 0, got {self.prerender_s!r}")
+        if self.prerender_s > 0 and self.render_scale is None:
+            raise ValueError("camera: a pre-rendered flight needs an explicit render_scale (the live budget does not apply)")
 
 
 @dataclass
@@ -162,7 +174,8 @@ class World:
     """Vehicle + camera + emulator for one flight; a context manager that closes everything."""
 
     def __init__(self, cfg: DaemonConfig, trajectory: Trajectory, camera: CameraOptions = CameraOptions(),
-                 emulator: EmulatorParams | None = None, faults: Faults = Faults(), city: City | None = None, seed: int = 0) -> None:
+                 emulator: EmulatorParams | None = None, faults: Faults = Faults(), city: City | None = None, seed: int = 0,
+                 prerender_progress: Callable[[int, int], None] | None = None) -> None:
         if not cfg.camera.configured:
             raise ValueError(f"{cfg.source}: [camera]: the simulated camera needs the calibration (width, height, fx, fy, cx, cy)")
         if cfg.frames.format not in FRAME_FORMATS:
@@ -186,7 +199,17 @@ class World:
                 [to_us(t) for t in faults.garbage_bursts], seed=seed)
             if camera.render_scale is None:
                 self.publisher.choose_render_scale(1000.0 * camera.render_budget / camera.rate_hz)
-            self.render_ms = self.publisher.warm_up()
+            #: Seconds spent rendering the views before the flight (0: rendered live).
+            self.prerender_s = 0.0
+            if camera.prerender_s > 0:
+                t0 = time.monotonic()
+                views = prerender_views(self.city, self.publisher.camera, self.publisher.view_poses(camera.prerender_s),
+                                        self.lighting, self.publisher.render_scale, camera.prerender_workers, prerender_progress)
+                self.publisher.use_views(views)
+                self.prerender_s = time.monotonic() - t0
+                self.render_ms = float(np.median([v.render_ms for v in views.values()]))
+            else:
+                self.render_ms = self.publisher.warm_up()
         except Exception:
             self.session.close()
             raise
@@ -278,7 +301,7 @@ class World:
         for p in poses:
             p.position_error_m, p.yaw_error_deg = self._errors(p.doc)
         return FlightRecord(self.trajectory.mission, duration_s, start, samples, list(self.publisher.frames),
-                            self.publisher.stats(), poses, None if self.emulator is None else self.emulator.report(),
+                            {**self.publisher.stats(), "prerender_s": self.prerender_s}, poses, None if self.emulator is None else self.emulator.report(),
                             status, f, self.cfg.mount.report_point, list(self.events))
 
     def _errors(self, doc: dict) -> tuple[float, float]:

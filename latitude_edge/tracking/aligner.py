@@ -196,8 +196,8 @@ class AlignResult:
     Gauss-Newton matrix ``J^T W J`` over the finest level's unknowns, ``(v, w)`` then those of
     ``(a, b)`` solved for (camera-frame right perturbation; metres, radians, intensity);
     ``residual_variance`` ``sum w r^2 / (n - P)``; ``rms`` of the plain residuals over the
-    ``points`` valid points; ``valid_fraction`` / ``inlier_fraction`` (``|r| <= huber_delta``)
-    of the keyframe's finest points; ``iterations`` per level (finest first); ``converged``:
+    ``points`` valid points; ``valid_fraction``: of the keyframe's finest points, those valid;
+    ``inlier_fraction``: of the valid ones, those with ``|r| <= huber_delta``; ``iterations`` per level (finest first); ``converged``:
     the finest level stopped on a tolerance, not on its iteration cap.
     """
 
@@ -430,7 +430,7 @@ def _result(keyframe: Keyframe, lin: _Linearisation, t_wc: np.ndarray, exposure:
         rms=float(np.sqrt((r * r).mean())) if n else float("inf"),
         points=n,
         valid_fraction=n / n_total,
-        inlier_fraction=float((np.abs(r) <= config.huber_delta).sum() / n_total),
+        inlier_fraction=float((np.abs(r) <= config.huber_delta).sum() / n) if n else 0.0,
         iterations=iterations,
         converged=converged,
     )

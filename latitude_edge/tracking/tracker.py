@@ -11,7 +11,9 @@ Quality gate (any failing check fails the frame):
 
 - ``too_few_points``: fewer valid finest-level points than ``min_points``;
 - ``residual``: RMS photometric residual above ``max_rms``;
-- ``inliers``: fraction of keyframe points within the Huber threshold below ``min_inlier_fraction``;
+- ``inliers``: fraction of the valid (in-view) finest points within the Huber threshold below
+  ``min_inlier_fraction`` (points that left the view say the keyframe is stale, not that the
+  fit is wrong: ``too_few_points`` and the renewal rules deal with them);
 - ``degenerate``: Jacobi-scaled condition number of the pose information above ``max_condition``;
 - ``uncertain``: largest pose standard deviation above ``max_sigma_m`` / ``max_sigma_deg``;
 - ``exposure``: gain ``a`` outside ``gain_range`` (a flat frame is explained by a -> 0);

@@ -15,9 +15,11 @@ from latitude_edge.daemon.frame_intake import FrameIntake, FrameRejected
 from latitude_edge.frames import GeoReference
 from latitude_edge.links import frame_codec, ros_cdr
 from latitude_edge.links.clock import Clock
-from latitude_edge.sim.camera_publisher import CameraPublisher, camera_c2w, encode_payload, garbage_frames, render_view
+from latitude_edge.sim.camera_publisher import CameraPublisher, camera_c2w, encode_payload, garbage_frames
+from latitude_edge.sim.camera_view import fit_to_camera, render_native, render_view
 from latitude_edge.sim.lighting import Lighting
 from latitude_edge.sim.mission import mission
+from latitude_edge.sim.prerender import RenderedView, prerender_views
 from latitude_edge.sim.sim_clock import SimClock
 from latitude_edge.sim.vehicle import fly
 
@@ -119,3 +121,49 @@ def test_choose_render_scale(city) -> None:
     with pytest.raises(ValueError, match="distortion must be zero"):
         CameraPublisher(None, "k", city, PinholeCamera(64, 32, 45.7, 45.7, 32, 16, (0.1, 0, 0, 0)), trajectory, SimClock(),
                         GEO, MOUNT, LIGHT)
+
+
+def test_prerendered_views_are_the_live_renders_and_are_published_at_their_ticks(city) -> None:
+    trajectory = fly(mission("ci"))
+    clock = SimClock(Clock("unix"))
+    received: list[bytes] = []
+    lock = threading.Lock()
+    with _isolated_session() as session:
+        def on_sample(sample: zenoh.Sample) -> None:
+            with lock:
+                received.append(sample.payload.to_bytes())
+
+        sub = session.declare_subscriber("sim/cam", on_sample)
+        pub = CameraPublisher(session, "sim/cam", city, CAMERA, trajectory, clock, GEO, MOUNT, LIGHT, rate_hz=10.0,
+                              render_scale=0.5, off=[(200_000, 400_000)])
+        poses = pub.view_poses(0.5)
+        ticks = [k for k, _ in poses]
+        assert ticks == [0, 1, 4, 5, 6, 7, 8]  # 0.5 s at 10 Hz plus the render-ahead margin, the camera-off ticks left out
+        views = prerender_views(city, CAMERA, poses[:3], LIGHT, 0.5, workers=2)
+        assert sorted(views) == [0, 1, 4]
+        for k, c2w in poses[:3]:
+            assert np.array_equal(views[k].image, render_native(city, CAMERA, c2w, LIGHT, 0.5))  # same pixels as live
+            assert views[k].image.shape == (16, 32, 3) and views[k].render_ms > 0
+        with pytest.raises(ValueError, match="pre-rendered view 0: expected \\(16, 32, 3\\) uint8"):
+            pub.use_views({0: RenderedView(np.zeros((32, 64, 3), np.uint8), 1.0)})
+        pub.use_views(views)
+        start = clock.start()
+        pub.start()
+        threading.Event().wait(1.0)
+        pub.stop()
+        sub.undeclare()
+    seqs = [frame_codec.decode_frame(p)[0] for p in received]
+    assert [h.seq for h in seqs] == [0, 1, 4]  # the camera stops after the last view
+    assert all(h.capture_usec == start + h.seq * 100_000 for h in seqs)
+    image = cv2.imdecode(np.frombuffer(frame_codec.decode_frame(received[2])[1], np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+    assert np.abs(image.astype(int) - fit_to_camera(views[4].image, CAMERA)).mean() < 4.0  # JPEG of the view of tick 4
+    assert pub.stats()["prerendered"] and pub.stats()["frames"] == 3
+
+
+def test_prerender_rejects_bad_arguments(city) -> None:
+    with pytest.raises(ValueError, match="workers: expected a positive integer"):
+        prerender_views(city, CAMERA, [], LIGHT, 0.5, workers=0)
+    with pytest.raises(ValueError, match="render_scale: expected 0 < scale <= 1"):
+        prerender_views(city, CAMERA, [], LIGHT, 1.5)
+    with pytest.raises(ValueError, match="ticks must be unique"):
+        prerender_views(city, CAMERA, [(0, np.eye(3, 4)), (0, np.eye(3, 4))], LIGHT, 0.5)
