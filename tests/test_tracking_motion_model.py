@@ -130,19 +130,54 @@ def test_delta_odometry_bridges_a_long_gap_in_the_maps_north():
     assert np.linalg.norm(unturned.predict(20_000_000).c2w[:, 3] - constant_velocity(20_000_000)[:, 3]) > 10.0
 
 
-def test_an_autopilot_reset_is_never_inside_an_increment():
+def test_an_autopilot_reset_is_bridged_by_the_velocity_while_the_stream_goes_on():
     model = MotionModel()
     v = (1.0, 0.0, 0.0)
     for k in range(10):  # 1 m/s north, then the estimate snaps 30 m east at sample 5
         model.add_local_position(k * 100_000, 0.1 * k, 30.0 if k >= 5 else 0.0, 0.0, velocity=v)
     assert model.autopilot_resets == 1
     model.add_estimate(200_000, constant_velocity(0))
-    assert model.predict(800_000).translation == SOURCE_HOLD  # no sample before the reset is left
-    model.reset()
-    model.add_estimate(600_000, constant_velocity(0))
     p = model.predict(800_000)
+    assert p.translation == SOURCE_POSITION  # across the snap: the velocity's 0.6 m north, not 30 m east
+    np.testing.assert_allclose(p.c2w[:, 3] - constant_velocity(0)[:, 3], R_NED_DRB_SOUTH_BACK.T @ [0.6, 0.0, 0.0], atol=1e-12)
+    assert model.anchored_down(800_000) is None  # absolute values never mix the two sides
+
+
+def test_no_increment_spans_a_reset_after_a_silence():
+    model = MotionModel()
+    v = (1.0, 0.0, 0.0)
+    for t in (0, 100_000, 200_000, 1_500_000, 1_600_000):  # 1.3 s without samples (a reboot), then a 30 m snap
+        model.add_local_position(t, 1e-6 * t, 30.0 if t > 1e6 else 0.0, 0.0, velocity=v)
+    assert model.autopilot_resets == 1
+    model.add_estimate(100_000, constant_velocity(0))
+    assert model.predict(1_600_000).translation == SOURCE_HOLD  # no sample before the reset is left
+    model.reset()
+    model.add_estimate(1_500_000, constant_velocity(0))
+    p = model.predict(1_600_000)
     assert p.translation == SOURCE_POSITION
-    np.testing.assert_allclose(p.c2w[:, 3] - constant_velocity(0)[:, 3], R_NED_DRB_SOUTH_BACK.T @ [0.2, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(p.c2w[:, 3] - constant_velocity(0)[:, 3], R_NED_DRB_SOUTH_BACK.T @ [0.1, 0.0, 0.0], atol=1e-12)
+
+
+def test_a_heading_snap_is_taken_out_of_the_increments():
+    """The autopilot's heading snaps by 10 deg while it flies 1 m/s north at a steady heading:
+    rotation and position increments across the snap see neither the turn nor a turned velocity."""
+    mount = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    model = MotionModel(r_body_camera=mount)
+    snap = np.radians(10.0)
+    for k in range(10):
+        heading = snap if k >= 5 else 0.0
+        model.add_attitude(k * 100_000, 0.0, 0.0, heading, yaw_rate=0.0)
+        vel = _rz(heading) @ [1.0, 0.0, 0.0]  # the autopilot's velocity turns with its heading frame
+        model.add_local_position(k * 100_000 + 10, 0.1 * k, 0.0, 0.0, velocity=tuple(vel))
+    assert model.autopilot_resets == 1
+    level = R_NED_DRB_SOUTH_BACK.T @ mount  # camera c2w rotation of a level vehicle heading north
+    start = np.concatenate([level, np.zeros((3, 1))], 1)
+    model.add_estimate(200_000, start)
+    p = model.predict(800_000)
+    assert (p.rotation, p.translation) == (SOURCE_ATTITUDE, SOURCE_POSITION)
+    np.testing.assert_allclose(p.c2w[:, :3], level, atol=1e-9)
+    np.testing.assert_allclose(p.c2w[:, 3], R_NED_DRB_SOUTH_BACK.T @ [0.6, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(model.gravity_camera(200_000), mount.T @ [0.0, 0.0, 1.0], atol=1e-12)
 
 
 def test_position_increments_integrate_the_velocity_not_the_position():

@@ -26,10 +26,19 @@ microseconds in the clock the frames are stamped in (the caller converts the aut
 - *Coverage*: samples are interpolated (attitudes geodesically). Outside their span, samples
   with rates (LOCAL_POSITION_NED's ``vx, vy, vz``; ATTITUDE's ``yawspeed``, roll and pitch
   held) are extrapolated along the end's rate up to ``extrapolate_us``; without rates the
-  nearest end counts within ``tolerance_us``. A position sample
-  that disagrees with the one before it by more than ``jump_tolerance_m`` beyond what their
-  velocities explain is a *reset* of the autopilot's estimate (e.g. snapped to our first pose):
-  the samples before it are forgotten, so no increment ever spans a reset.
+  nearest end counts within ``tolerance_us``.
+- *Resets*: a position sample that disagrees with the one before it by more than
+  ``jump_tolerance_m`` beyond what their velocities explain, or a heading step beyond
+  ``heading_jump_tolerance_deg`` of what the yaw rates explain, is a *reset* of the autopilot's
+  estimate (e.g. snapped to our first pose). The absolute samples before it are forgotten
+  (the anchored height and :meth:`MotionModel.autopilot_c2w` never mix the two sides).
+  Increments are bridged across it when the stream went on (the two samples at most
+  ``bridge_gap_us`` apart): the odometry integrates the velocity, which a position reset does
+  not move, and heading steps are taken out of the attitude the increments use (velocities
+  are turned back by them too). Right after our first pose the emulated copter snaps to it;
+  without the bridge the next frames fell back to constant velocity between the carried
+  global fix and the first tracked pose, and a wrong first step compounded until the track was
+  dropped. Across a longer silence (an autopilot reboot) nothing is bridged.
 - *Gravity*: :meth:`MotionModel.gravity_camera` gives the down direction in the camera axes
   from the autopilot's roll and pitch at a time (the aligner's tilt prior).
 - *Anchored height*: :meth:`MotionModel.anchored_down` is the camera's NED down coordinate at
@@ -158,7 +167,8 @@ class MotionModel:
     spacing of two estimates a velocity is taken from; ``tolerance_us``: how far outside its
     buffered span an autopilot sample still counts; ``extrapolate_us``: how far a position
     sample with a velocity is extrapolated; ``jump_tolerance_m``: the position discontinuity
-    that counts as a reset of the autopilot's estimate; ``capacity``: autopilot samples kept per
+    that counts as a reset of the autopilot's estimate; ``bridge_gap_us``: the longest sample
+    spacing across which increments bridge a reset; ``capacity``: autopilot samples kept per
     kind (enough to bridge a global fix: ATTITUDE at 50 Hz, 8192 samples are 164 s);
     ``height_anchor_us``: the time constant of the anchored height's offset.
     """
@@ -166,7 +176,7 @@ class MotionModel:
     def __init__(self, r_ned_drb: np.ndarray = R_NED_DRB_SOUTH_BACK, r_body_camera: np.ndarray | None = None,
                  max_gap_us: int = 1_000_000, tolerance_us: int = 50_000, capacity: int = 8192,
                  extrapolate_us: int = 300_000, jump_tolerance_m: float = 0.5, heading_jump_tolerance_deg: float = 1.0,
-                 height_anchor_us: int = 20_000_000) -> None:
+                 height_anchor_us: int = 20_000_000, bridge_gap_us: int = 250_000) -> None:
         self.r_ned_drb = _rotation(r_ned_drb, "r_ned_drb")
         self.r_body_camera = None if r_body_camera is None else _rotation(r_body_camera, "r_body_camera")
         self.max_gap_us = _check_time(max_gap_us, "max_gap_us")
@@ -180,14 +190,19 @@ class MotionModel:
             raise ValueError(f"heading_jump_tolerance_deg: expected a positive number of degrees, got {heading_jump_tolerance_deg!r}")
         self.heading_jump_tolerance_rad = float(np.radians(heading_jump_tolerance_deg))
         self.height_anchor_us = _check_time(height_anchor_us, "height_anchor_us")
+        self.bridge_gap_us = _check_time(bridge_gap_us, "bridge_gap_us")
         if self.height_anchor_us == 0:
             raise ValueError("height_anchor_us: expected a positive time constant, got 0")
         self.autopilot_resets = 0
         self._height_offset: tuple[int, float] | None = None  # (t_us of the last update, our down - autopilot z)
         self._estimates: deque[tuple[int, np.ndarray]] = deque(maxlen=2)
-        self._attitude = _Samples(capacity, rotation=True)
+        self._attitude = _Samples(capacity, rotation=True)  # absolute, as the autopilot says
         self._position = _Samples(capacity, rotation=False)
-        self._odometry = _Samples(capacity, rotation=False)  # the velocity integrated (NED m, the autopilot's heading)
+        # For increments: the attitude with bridged heading resets taken out, and the velocity
+        # integrated (NED m) in that same heading frame.
+        self._gyro = _Samples(capacity, rotation=True)
+        self._odometry = _Samples(capacity, rotation=False)
+        self._heading_steps_rad = 0.0  # bridged heading resets so far, taken out of _gyro / _odometry
 
     def reset(self) -> None:
         """Forget the estimates (after a relocalisation); autopilot samples are kept."""
@@ -241,16 +256,23 @@ class MotionModel:
         before = (samples.t[-1], samples.v[-1], samples.rate[-1]) if samples.t else None
         rate = None if yaw_rate is None else np.array([float(yaw_rate)])
         t = _check_time(t_us, "attitude t_us")
-        if not samples.add(t, euler321_to_matrix(torch.from_numpy(rpy)).numpy(), rate) or before is None:
+        r_nb = euler321_to_matrix(torch.from_numpy(rpy)).numpy()
+        if not samples.add(t, r_nb, rate):
             return
-        t0, r0, w0 = before
-        if rate is None or w0 is None:
-            return
-        turned = np.arctan2(samples.v[-1][1, 0], samples.v[-1][0, 0]) - np.arctan2(r0[1, 0], r0[0, 0])
-        unexplained = (turned - 0.5 * (w0[0] + rate[0]) * (t - t0) * 1e-6 + np.pi) % (2 * np.pi) - np.pi
-        if abs(unexplained) > self.heading_jump_tolerance_rad:
-            samples.clear_before_last()
-            self.autopilot_resets += 1
+        bridged = True
+        if before is not None and rate is not None and before[2] is not None:
+            t0, r0, w0 = before
+            turned = np.arctan2(r_nb[1, 0], r_nb[0, 0]) - np.arctan2(r0[1, 0], r0[0, 0])
+            unexplained = (turned - 0.5 * (w0[0] + rate[0]) * (t - t0) * 1e-6 + np.pi) % (2 * np.pi) - np.pi
+            if abs(unexplained) > self.heading_jump_tolerance_rad:
+                samples.clear_before_last()
+                self.autopilot_resets += 1
+                bridged = t - t0 <= self.bridge_gap_us
+                if bridged:
+                    self._heading_steps_rad += unexplained
+        self._gyro.add(t, _rz(-self._heading_steps_rad) @ r_nb, rate)
+        if not bridged:
+            self._gyro.clear_before_last()
 
     def add_local_position(self, t_us: int, x: float, y: float, z: float,
                            velocity: tuple[float, float, float] | None = None) -> None:
@@ -268,22 +290,26 @@ class MotionModel:
         before = (samples.t[-1], samples.v[-1], samples.rate[-1]) if samples.t else None
         if not samples.add(_check_time(t_us, "local position t_us"), ned, rate):
             return
-        if before is None:
-            odometry.add(t_us, ned.copy(), rate)
+        unturn = _rz(-self._heading_steps_rad)  # into the heading frame of the increments
+        if before is None or not odometry.t:
+            odometry.add(t_us, unturn @ ned, None if rate is None else unturn @ rate)
             return
         t0, p0, v0 = before
-        step = ned - p0 if rate is None or v0 is None else 0.5 * (v0 + rate) * ((t_us - t0) * 1e-6)
-        odometry.add(t_us, odometry.v[-1] + step, rate)
-        if rate is not None and v0 is not None and np.linalg.norm(ned - p0 - step) > self.jump_tolerance_m:
+        dt_s = (t_us - t0) * 1e-6
+        rate_u, rate0_u = None if rate is None else unturn @ rate, odometry.rate[-1]  # each turned as it came
+        step_u = unturn @ (ned - p0) if rate_u is None or rate0_u is None else 0.5 * (rate0_u + rate_u) * dt_s
+        odometry.add(t_us, odometry.v[-1] + step_u, rate_u)
+        if rate is not None and v0 is not None and np.linalg.norm(ned - p0 - 0.5 * (v0 + rate) * dt_s) > self.jump_tolerance_m:
             samples.clear_before_last()
-            odometry.clear_before_last()
+            if t_us - t0 > self.bridge_gap_us:
+                odometry.clear_before_last()
             self._height_offset = None
             self.autopilot_resets += 1
 
     def gravity_camera(self, t_us: int) -> np.ndarray | None:
         """The down direction (3,) in the camera axes at ``t_us`` from the autopilot's roll and
         pitch (the mount's ``r_body_camera``), or ``None`` without an attitude sample there."""
-        att = self._attitude.at(_check_time(t_us, "gravity t_us"), self.tolerance_us)
+        att = self._gyro.at(_check_time(t_us, "gravity t_us"), self.tolerance_us)  # heading steps leave row 2 alone
         if att is None:
             return None
         return self.r_body_camera.T @ att[2]  # R_bc^T R_nb^T e_down; row 2 of R_nb is R_nb^T e_down
@@ -292,7 +318,7 @@ class MotionModel:
         """Rotation (3, 3, NED) from the autopilot's heading frame to the map's at ``t2``: about
         down by (heading of ``r2`` through the mount) - (the autopilot's heading); identity
         without attitude at ``t2``."""
-        att = self._attitude.at(t2, self.tolerance_us, self.extrapolate_us) if self.r_body_camera is not None else None
+        att = self._gyro.at(t2, self.tolerance_us, self.extrapolate_us) if self.r_body_camera is not None else None
         if att is None:
             return np.eye(3)
         ours = self.r_ned_drb @ r2 @ self.r_body_camera.T
@@ -345,8 +371,8 @@ class MotionModel:
         increments between them (see the module docstring); ``None`` for a kind not covered."""
         r2, p2 = pose2[:, :3], pose2[:, 3]
         rot = trans = None
-        att_then = self._attitude.at(t2, self.tolerance_us, self.extrapolate_us)
-        att_now = self._attitude.at(t, self.tolerance_us, self.extrapolate_us)
+        att_then = self._gyro.at(t2, self.tolerance_us, self.extrapolate_us)
+        att_now = self._gyro.at(t, self.tolerance_us, self.extrapolate_us)
         if att_then is not None and att_now is not None:
             c = self.r_body_camera
             rot = r2 @ c.T @ att_then.T @ att_now @ c
