@@ -277,3 +277,20 @@ def test_the_autopilots_absolute_pose_through_the_mount():
     mid = model.autopilot_c2w(1_000_000)  # interpolated: position linear, rotation geodesic
     np.testing.assert_allclose(mid[:, 3], 0.5 * (constant_velocity(900_000)[:, 3] + constant_velocity(1_100_000)[:, 3]), atol=1e-9)
     assert model.autopilot_c2w(5_000_000) is None  # beyond the samples
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-7, 1e-4, 0.01, 0.5, 2.0, np.pi - 2e-3, np.pi - 1e-6])
+def test_numpy_so3_exp_and_log_match_the_geometry_module(angle):
+    """The motion model's numpy exp / log (its per-lookup fast path) against the torch ones."""
+    from latitude_edge.geometry import so3_log
+    from latitude_edge.tracking.motion_model import _exp, _log
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        axis = rng.normal(size=3)
+        w = angle * axis / np.linalg.norm(axis)
+        r = so3_exp(torch.from_numpy(w)).numpy()
+        np.testing.assert_allclose(_exp(w), r, atol=1e-12)
+        np.testing.assert_allclose(_exp(_log(r)), r, atol=1e-9)
+        if angle < np.pi - 1e-3:  # near pi the axis sign is arbitrary: compare rotations only
+            np.testing.assert_allclose(_log(r), so3_log(torch.from_numpy(r)).numpy(), atol=1e-9)

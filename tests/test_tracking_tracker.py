@@ -12,7 +12,7 @@ from latitude_edge.frames import R_NED_DRB_SOUTH_BACK
 from latitude_edge.geometry import matrix_to_euler321
 from latitude_edge.tracking.keyframe import KeyframeConfig
 from latitude_edge.tracking.motion_model import SOURCE_HOLD, SOURCE_POSITION, SOURCE_VELOCITY, MotionModel, Prediction
-from latitude_edge.tracking.tracker import Tracker, TrackerConfig, pose_difference
+from latitude_edge.tracking.tracker import Tracker, TrackerConfig, medoid, pose_difference
 from tracking_fixtures import CAMERA, FRAME_US, TRACKER, frame, pose, ray_source
 
 CONFIG = TRACKER
@@ -190,7 +190,7 @@ def test_a_track_that_slides_away_from_the_odometry_fails(autopilot_moves, ok):
     assert second.ok is ok and (("odometry" in second.failures) is not ok), second.failures
 
 
-def test_rewind_restarts_the_motion_model_from_the_odometry_windows_oldest_pose():
+def test_rewind_restarts_the_motion_model_from_the_odometry_windows_reference():
     """Only where the autopilot's increments carry that pose: without them the track is left alone."""
     config = replace(CONFIG, odometry_window_s=0.15)
     tracker = Tracker(CAMERA, ray_source(config.keyframe), config, MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT))
@@ -200,9 +200,9 @@ def test_rewind_restarts_the_motion_model_from_the_odometry_windows_oldest_pose(
     assert not tracker.rewind(4 * FRAME_US) and tracker.motion.last[0] == 3 * FRAME_US  # no autopilot samples
     for k in range(5):
         _feed_autopilot(tracker.motion, k)
-    assert tracker.rewind(4 * FRAME_US)  # at frame 3 the window's reference is the youngest pose >= 0.15 s old: frame 1
+    assert tracker.rewind(4 * FRAME_US)  # at 0.4 s the window's reference is the youngest pose >= 0.15 s old: frame 2
     t_us, c2w = tracker.motion.last
-    assert t_us == FRAME_US and pose_difference(c2w, pose(1))[0] < 0.25
+    assert t_us == 2 * FRAME_US and pose_difference(c2w, pose(2))[0] < 0.25
     assert tracker.predict(4 * FRAME_US).translation == SOURCE_POSITION
 
 
@@ -248,3 +248,14 @@ def test_a_frame_failing_the_odometry_alone_is_realigned_from_the_carried_pose(m
     else:
         assert out.failures == out.realign_failures == ("odometry",) and out.c2w is None
         assert tracker.motion.last[0] == 2 * FRAME_US and tracker.keyframe is keyframe
+
+
+def test_medoid_is_the_consensus_pose_not_an_outlier():
+    poses = [pose(1).copy() for _ in range(5)]
+    for k, p in enumerate(poses):
+        p[:, 3] += 0.05 * k * p[:, 0]  # 0-20 cm apart along the camera's x axis
+    poses[0][:, 3] += 1.4 * poses[0][:, 1]  # the oldest one 1.4 m off: the old reference
+    assert medoid(poses) == 2  # the middle of the four that agree
+    assert medoid(poses[:1]) == 0
+    with pytest.raises(ValueError, match="at least one pose"):
+        medoid([])

@@ -394,14 +394,14 @@ class PipelineLocaliser:
                 and last is not None and prediction.t_us - last[0] <= _RELOCK_COAST_US)
 
     def _can_relock(self, t_us: int) -> bool:
-        """Whether a relock can start at ``t_us``: from the odometry window's oldest pose carried
+        """Whether a relock can start at ``t_us``: from the odometry window's reference carried
         by the autopilot's increments (the tracker rewinds to it), else from the last verified
         pose carried by them, else from the constant-velocity prediction across a reset of the
         autopilot's estimate (:meth:`_can_coast`)."""
         tracker = self._tracker
         if tracker.rewind(t_us):
             return True
-        last = tracker.motion.last  # the window's oldest pose predates a reset of the autopilot's estimate: the last verified one
+        last = tracker.motion.last  # the window's reference predates a reset of the autopilot's estimate: the last verified one
         if last is not None and tracker.motion.carry(*last, t_us) is not None:
             return True
         return self._can_coast(tracker.predict(t_us))

@@ -60,7 +60,7 @@ import numpy as np
 import torch
 
 from ..frames import R_NED_DRB_SOUTH_BACK
-from ..geometry import euler321_to_matrix, so3_exp, so3_log
+from ..geometry import euler321_to_matrix, so3_log
 
 SOURCE_HOLD = "hold"
 SOURCE_VELOCITY = "constant_velocity"
@@ -79,12 +79,35 @@ class Prediction:
     translation: str
 
 
+# SO(3) exp / log of single float64 matrices, in numpy: a frame makes a few dozen attitude
+# lookups (each a geodesic interpolation) and torch's per-call cost was 0.5 ms an exp + log.
+# Rodrigues' formulas; series below _SMALL_RAD; the log defers to torch near pi, where the axis
+# must come from the symmetric part.
+_SMALL_RAD = 1e-4
+_NEAR_PI_RAD = 1e-3
+
+
+def _hat(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
 def _exp(w: np.ndarray) -> np.ndarray:
-    return so3_exp(torch.from_numpy(np.asarray(w, dtype=np.float64))).numpy()
+    w = np.asarray(w, dtype=np.float64)
+    theta = float(np.linalg.norm(w))
+    k = _hat(w)
+    if theta < _SMALL_RAD:
+        return np.eye(3) + (1.0 - theta * theta / 6.0) * k + (0.5 - theta * theta / 24.0) * (k @ k)
+    return np.eye(3) + (np.sin(theta) / theta) * k + ((1.0 - np.cos(theta)) / (theta * theta)) * (k @ k)
 
 
 def _log(r: np.ndarray) -> np.ndarray:
-    return so3_log(torch.from_numpy(np.asarray(r, dtype=np.float64))).numpy()
+    r = np.asarray(r, dtype=np.float64)
+    axis_sin = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])  # sin(theta) * axis
+    sin = float(np.linalg.norm(axis_sin))
+    theta = float(np.arctan2(sin, 0.5 * (np.trace(r) - 1.0)))
+    if theta > np.pi - _NEAR_PI_RAD:
+        return so3_log(torch.from_numpy(r)).numpy()
+    return axis_sin * ((1.0 + theta * theta / 6.0) if theta < _SMALL_RAD else theta / sin)
 
 
 def _rz(angle: float) -> np.ndarray:
@@ -116,6 +139,7 @@ class _Samples:
         self.rate: deque[np.ndarray | None] = deque(maxlen=capacity)
         self.rotation = rotation
         self.floor_us: int | None = None  # no sample stands for a time before this (a reset)
+        self._times: np.ndarray | None = None  # self.t as an array, rebuilt after a change (lookups outnumber adds)
 
     def add(self, t_us: int, value: np.ndarray, rate: np.ndarray | None = None) -> bool:
         """Append a sample; False (and dropped) when it is not newer than the last one."""
@@ -124,6 +148,7 @@ class _Samples:
         self.t.append(t_us)
         self.v.append(value)
         self.rate.append(rate)
+        self._times = None
         return True
 
     def clear_before_last(self) -> None:
@@ -133,6 +158,7 @@ class _Samples:
             q.clear()
             q.append(last)
         self.floor_us = self.t[-1]
+        self._times = None
 
     def at(self, t_us: int, tolerance_us: int, extrapolate_us: int = 0) -> np.ndarray | None:
         """The interpolated sample at ``t_us``; outside the buffered span, the end sample moved
@@ -140,7 +166,9 @@ class _Samples:
         itself within ``tolerance_us``; ``None`` beyond, and before a discontinuity's first sample."""
         if not self.t or (self.floor_us is not None and t_us < self.floor_us):
             return None
-        ts = np.fromiter(self.t, dtype=np.int64, count=len(self.t))
+        if self._times is None:
+            self._times = np.fromiter(self.t, dtype=np.int64, count=len(self.t))
+        ts = self._times
         if t_us <= ts[0] or t_us >= ts[-1]:
             end = 0 if t_us <= ts[0] else -1
             dt_us = t_us - int(ts[end])

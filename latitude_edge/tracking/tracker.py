@@ -20,19 +20,23 @@ Quality gate (any failing check fails the frame):
 - ``prior``: the pose disagrees with the motion-model prediction by more than
   ``gate_translation_m`` / ``gate_rotation_deg`` (a jump is a relocalisation, not tracking);
 - ``odometry``: over the last ``odometry_window_s``, the track's motion disagrees with the
-  autopilot's increments (the oldest accepted pose of the window carried to the frame by
+  autopilot's increments (the window's *reference* carried to the frame by
   :meth:`MotionModel.carry`) by more than ``odometry_gate_m`` plus ``odometry_gate_fraction`` of
   the distance flown, or ``odometry_gate_deg``. The prior check is frame to frame, and each
   prediction starts from the last accepted pose: on a blurry map the fit can slide 0.3-2 m and
   0.3 deg a frame, every frame the same way, while each frame passes; the autopilot's flow
   odometry and gyro over a few seconds are far better than that. Checked once the window holds
   a third of its span (a track just started or relocated is young); without increments, never.
+  The reference is the :func:`medoid` of the window's accepted poses in its oldest quarter (at
+  most ``_REFERENCE_CANDIDATES``, evenly picked), each carried to the frame: it used to be the
+  single oldest pose, and one accepted outlier (1.4 m / 1.6 deg in a demo flight) then failed
+  the frames four seconds later and sent their realignments to the wrong place.
 
 Realignment: a frame that fails the odometry gate alone is aligned once more in the same call,
-from the window's oldest accepted pose carried to it by the autopilot's increments, against the
+from the window's reference carried to it by the autopilot's increments, against the
 current keyframe (no render: the slide was slow, the keyframe is still in view) and gated like a
 tracked frame, the prediction check against that carried pose. If it passes, the tracker
-rewinds to that oldest pose (:meth:`Tracker.rewind`: the later ones slid), takes the frame's
+rewinds to the reference (:meth:`Tracker.rewind`: the later poses slid), takes the frame's
 pose (``TrackResult.realigned``) and asks for a keyframe there, replacing any pending request
 (asked for at a slid pose). A slide then costs no frame: it used to cost a streak of failed
 frames and a relocation with a keyframe render on top.
@@ -66,7 +70,7 @@ around the prediction (horizontal offsets ``relocate_spacing_m`` apart within
 does not), keeps the best (passing the gate first, then the lowest RMS: a start may slide
 into a wrong, out-of-view-trimmed minimum) and gates it like a tracked frame, the prediction
 check widened by the search radius; the relocated pose starts a new odometry window (the
-window's oldest pose, which a relock rewinds to, may itself be off: checking the relocation
+window's reference, which a relock rewinds to, may itself be off: checking the relocation
 against it made relocks fail over and over in the demo flights, and tracks drop to a global
 fix). An accepted catch-up always asks for a keyframe at its
 pose: the one it aligned to was rendered at the prediction, metres off, and aligning later
@@ -84,16 +88,15 @@ cores) and hand back with :meth:`Tracker.set_keyframe`.
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import torch
 
 from ..camera import PinholeCamera
-from ..geometry import geodesic_angle
 from .aligner import AlignConfig, AlignResult, GravityPrior, HeightPrior, RotationPrior, align
 from .covariance import camera_to_map, condition_number, marginal_information, pose_covariance, standard_deviations
 from .keyframe import Keyframe, KeyframeConfig
@@ -107,6 +110,8 @@ from .pyramid import Pyramid
 _RMS_FLOOR = 0.005
 
 KeyframeSource = Callable[[PinholeCamera, np.ndarray, Pyramid], Keyframe]
+#: At most this many poses of the odometry window's oldest quarter are carried to find its reference.
+_REFERENCE_CANDIDATES = 7
 
 
 @dataclass(frozen=True)
@@ -206,9 +211,20 @@ class KeyframeRequest:
 
 def pose_difference(c2w_a: np.ndarray, c2w_b: np.ndarray) -> tuple[float, float]:
     """Distance (metres) between the camera centres and rotation angle (degrees) between two
-    metric c2w (3, 4)."""
-    angle = geodesic_angle(torch.as_tensor(c2w_a[:, :3]), torch.as_tensor(c2w_b[:, :3]))
-    return float(np.linalg.norm(c2w_a[:, 3] - c2w_b[:, 3])), float(np.degrees(float(angle)))
+    metric c2w (3, 4). The angle is ``2 asin(|R_a - R_b|_F / sqrt(8))`` (exact, and stable for
+    small angles), in numpy: gates and the odometry reference call this dozens of times a frame."""
+    a, b = np.asarray(c2w_a, dtype=np.float64), np.asarray(c2w_b, dtype=np.float64)
+    chord = float(np.linalg.norm(a[:, :3] - b[:, :3])) / np.sqrt(8.0)
+    return float(np.linalg.norm(a[:, 3] - b[:, 3])), float(np.degrees(2.0 * np.arcsin(min(1.0, chord))))
+
+
+def medoid(poses: list[np.ndarray]) -> int:
+    """Index of the pose (metric c2w (3, 4)) whose summed :func:`pose_difference` to the others
+    (metres plus degrees, a metre per degree) is least: a consensus one outlier cannot be."""
+    if not poses:
+        raise ValueError("medoid: expected at least one pose")
+    spread = [sum(sum(pose_difference(a, b)) for b in poses) for a in poses]
+    return int(np.argmin(spread))
 
 
 def gravity_prior(motion: MotionModel, config: TrackerConfig, t_us: int) -> GravityPrior | None:
@@ -270,14 +286,15 @@ class Tracker:
         return self.keyframe
 
     def rewind(self, t_us: int) -> bool:
-        """Restart the motion model from the oldest accepted pose of the odometry window (the
-        one the autopilot's increments have checked the longest), forgetting those after it,
-        when the increments carry that pose to ``t_us``: a relocation then searches around it,
+        """Restart the motion model from the odometry window's reference (see the module
+        docstring; the autopilot's increments have checked it the longest), forgetting the poses
+        after it, when the increments carry it to ``t_us``: a relocation then searches around it,
         not around the last pose of a track that may have slid. Returns whether it rewound
         (without the increments the motion model is left as it is)."""
-        if not self._history or self.motion.carry(*self._history[0], t_us) is None:
+        reference = self._reference(t_us, 0)
+        if reference is None:
             return False
-        t_ref, c2w = self._history[0]
+        t_ref, c2w, _ = reference
         self.motion.reset()
         self.motion.add_estimate(t_ref, c2w)
         self._history = deque([(t_ref, c2w)])
@@ -316,8 +333,7 @@ class Tracker:
         """The realignment of a frame that failed the odometry gate alone (see the module
         docstring); ``failed`` when it fails too."""
         t0 = time.perf_counter()
-        t_ref, c2w_ref = self._history[0]
-        carried = self.motion.carry(t_ref, c2w_ref, t_us)
+        _, _, carried = self._reference(t_us, 0)  # the gate that failed found it
         prediction = Prediction(t_us, carried, SOURCE_ATTITUDE, SOURCE_POSITION)
         result = self._align(t_us, pyramid, prediction)
         cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
@@ -426,23 +442,34 @@ class Tracker:
         return tuple(failures)
 
     def _odometry_gate(self, t_us: int, c2w: np.ndarray) -> tuple[str, ...]:
-        """``("odometry",)`` when ``c2w`` at ``t_us`` disagrees with the window's oldest accepted
-        pose carried by the autopilot's increments (see the module docstring), else ``()``."""
-        cfg, history = self.config, self._history
-        window_us = cfg.odometry_window_s * 1e6
-        while len(history) > 1 and t_us - history[1][0] >= window_us:
-            history.popleft()
-        if not history or t_us - history[0][0] < window_us / 3:
+        """``("odometry",)`` when ``c2w`` at ``t_us`` disagrees with the window's reference
+        carried by the autopilot's increments (see the module docstring), else ``()``."""
+        cfg = self.config
+        reference = self._reference(t_us, round(cfg.odometry_window_s * 1e6 / 3))
+        if reference is None:
             return ()
-        t_ref, c2w_ref = history[0]
-        carried = self.motion.carry(t_ref, c2w_ref, t_us)
-        if carried is None:
-            return ()
+        _, c2w_ref, carried = reference
         moved_m, turned_deg = pose_difference(c2w, carried)
         flown_m = float(np.linalg.norm(carried[:, 3] - c2w_ref[:, 3]))
         if moved_m > cfg.odometry_gate_m + cfg.odometry_gate_fraction * flown_m or turned_deg > cfg.odometry_gate_deg:
             return ("odometry",)
         return ()
+
+    def _reference(self, t_us: int, min_age_us: int) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """The odometry window's reference at ``t_us`` (see the module docstring) as ``(t_ref,
+        c2w_ref, carried to t_us)``, after dropping poses older than the window; ``None`` when
+        the window spans less than ``min_age_us`` or the increments carry none of the candidates."""
+        history = self._history
+        window_us = self.config.odometry_window_s * 1e6
+        while len(history) > 1 and t_us - history[1][0] >= window_us:
+            history.popleft()
+        if not history or t_us - history[0][0] < min_age_us:
+            return None
+        oldest = list(itertools.takewhile(lambda h: h[0] - history[0][0] <= window_us / 4, history))
+        picks = oldest[::-(-len(oldest) // _REFERENCE_CANDIDATES)]
+        carried = [(t, c2w, self.motion.carry(t, c2w, t_us)) for t, c2w in picks]
+        carried = [c for c in carried if c[2] is not None]
+        return carried[medoid([c[2] for c in carried])] if carried else None
 
     def _needs_renewal(self, result: AlignResult) -> bool:
         cfg = self.config

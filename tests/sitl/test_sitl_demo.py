@@ -91,6 +91,7 @@ def test_demo_plumbing_with_a_localiser_that_never_fixes(tmp_path: Path) -> None
     report = json.loads((out / "report.json").read_text())
     s = report["summary"]
     assert s["autopilot"] == "internal" and s["frames_published"] >= 10 and s["poses"] == 0
+    assert s["camera"]["prerendered"] and s["camera"]["prerender_s"] > 0  # the demo's default camera
     assert s["time_to_first_fix_s"] is None and s["violations"] == 0, report["autopilot"]["checker"]
     assert report["daemon_status"]["counters"]["frames_received"] >= 5
     assert report["daemon_status"]["counters"]["localiser_no_result"] >= 5
@@ -100,8 +101,9 @@ def test_demo_plumbing_with_a_localiser_that_never_fixes(tmp_path: Path) -> None
 
 
 #: The CI flight: the first 140 s of the demo mission (the ci mission's minute is shorter than a
-#: global fix on two shared cores), on the demo assets as they are.
-CI_FLIGHT = ("--mission", "demo", "--duration", "140")
+#: global fix on two shared cores), on the demo assets as they are, the camera rendered live (the
+#: demo's default pre-render of 140 s of views alone takes about two of the test's three minutes).
+CI_FLIGHT = ("--mission", "demo", "--duration", "140", "--camera-render", "live")
 #: Rule 9 (a gap > 200 ms): on two cores shared with the simulator's camera renderer the camera
 #: skips ticks (29 % of them in a run beside another job) and the daemon drops frames
 #: (latest-frame intake); a failed frame is not sent (rule 18). So short gaps occur (relocks cost
