@@ -151,3 +151,45 @@ def test_missing_zenoh_file_is_a_user_error(tmp_path: Path, capsys: pytest.Captu
     path.write_text(_config_text(7447, 14550).replace("[zenoh]\n", f"[zenoh]\nconfig_file = \"{tmp_path}/none.json5\"\n"))
     assert main(["serve", "--config", str(path)]) == 2
     assert "[zenoh] config_file" in capsys.readouterr().err
+
+
+def test_exit_with_parent_stops_the_daemon_when_its_parent_dies(tmp_path: Path) -> None:
+    """A parent that starts ``serve --exit-with-parent`` and is then killed outright (SIGKILL, as a
+    test harness's timeout does) leaves no daemon behind: it stops cleanly on its own."""
+    zport, ap = free_port(), FakeAutopilot()
+    path = tmp_path / "d.toml"
+    path.write_text(_config_text(zport, ap.port))
+    pid_file = tmp_path / "daemon.pid"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
+    launcher = ("import subprocess, sys, time\n"
+                f"p = subprocess.Popen([sys.executable, '-m', 'latitude_edge.cli', 'serve', '--config', {str(path)!r}, "
+                "'--exit-with-parent'], stderr=subprocess.DEVNULL)\n"
+                f"open({str(pid_file)!r}, 'w').write(str(p.pid))\n"
+                "time.sleep(600)\n")
+    parent = subprocess.Popen([sys.executable, "-c", launcher], cwd=ROOT, env=env)
+    daemon_pid = None
+    try:
+        assert _wait(lambda: bool(ap.messages("HEARTBEAT")), 90.0), "no heartbeat from the daemon"
+        daemon_pid = int(pid_file.read_text())
+        parent.kill()
+        parent.wait()
+
+        def gone() -> bool:
+            try:
+                os.kill(daemon_pid, 0)
+            except ProcessLookupError:
+                return True
+            return False
+        assert _wait(gone, 30.0), "the daemon outlived its parent"
+        n = len(ap.messages("HEARTBEAT"))
+        time.sleep(1.2)
+        assert len(ap.messages("HEARTBEAT")) == n  # heartbeats ended with it
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        if daemon_pid is not None:
+            try:
+                os.kill(daemon_pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        ap.close()

@@ -172,7 +172,7 @@ class StatusLine:
 
 def _serve_command(cfg_path: Path, zenoh_connect: str, zenoh_listen: str, mavlink: str | None) -> list[str]:
     cmd = [sys.executable, "-m", "latitude_edge.cli", "serve", "--config", str(cfg_path),
-           "--zenoh-connect", zenoh_connect, "--zenoh-listen", zenoh_listen]
+           "--zenoh-connect", zenoh_connect, "--zenoh-listen", zenoh_listen, "--exit-with-parent"]
     return cmd + (["--mavlink", mavlink] if mavlink else [])
 
 

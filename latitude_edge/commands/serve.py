@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 import dataclasses
 import json
+import os
 import signal
 import threading
 
@@ -38,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override [zenoh] connect (repeatable), e.g. tcp/127.0.0.1:7447")
     parser.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
                         help="override [zenoh] listen (repeatable), e.g. tcp/127.0.0.1:7448")
+    parser.add_argument("--exit-with-parent", action="store_true",
+                        help="stop cleanly, as on SIGTERM, when the process that started this one exits (the demo "
+                             "passes it: a demo killed outright would otherwise leave its daemon running)")
     parser.add_argument("--check", action="store_true",
                         help="validate the config, print it with defaults filled in as JSON, and exit")
 
@@ -55,6 +60,25 @@ def _with_overrides(cfg: DaemonConfig, args: argparse.Namespace) -> DaemonConfig
     if args.zenoh_listen:
         zenoh = dataclasses.replace(zenoh, listen=tuple(args.zenoh_listen))
     return dataclasses.replace(cfg, daemon=daemon, mavlink=mavlink, zenoh=zenoh)
+
+
+#: How often --exit-with-parent looks at the parent process (seconds).
+PARENT_CHECK_S = 0.5
+
+
+def watch_parent(stop: threading.Event, on_exit: Callable[[], None], period_s: float = PARENT_CHECK_S) -> threading.Thread:
+    """Set ``stop`` (after ``on_exit()``) once this process's parent has exited: the process is
+    then re-parented, so ``os.getppid()`` changes. A daemon thread; it ends with ``stop``."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while not stop.wait(period_s):
+            if os.getppid() != parent:
+                on_exit()
+                stop.set()
+    thread = threading.Thread(target=watch, name="parent-watch", daemon=True)
+    thread.start()
+    return thread
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
+    if args.exit_with_parent:
+        watch_parent(stop, lambda: logger.warning("parent_exited", extra={"fields": {}}))
     try:
         Daemon(cfg, localiser, events).run(stop)
     except Exception as e:  # reported as one log line; systemd restarts the unit on exit status 1
