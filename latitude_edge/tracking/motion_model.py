@@ -343,9 +343,9 @@ class MotionModel:
         return self.r_body_camera.T @ att[2]  # R_bc^T R_nb^T e_down; row 2 of R_nb is R_nb^T e_down
 
     def _heading_correction(self, t2: int, r2: np.ndarray) -> np.ndarray:
-        """Rotation (3, 3, NED) from the autopilot's heading frame to the map's at ``t2``: about
-        down by (heading of ``r2`` through the mount) - (the autopilot's heading); identity
-        without attitude at ``t2``."""
+        """Rotation (3, 3, NED) from the increments' heading frame (the autopilot's, bridged
+        heading resets taken out) to the map's at ``t2``: about down by (heading of ``r2``
+        through the mount) - (that frame's heading); identity without attitude at ``t2``."""
         att = self._gyro.at(t2, self.tolerance_us, self.extrapolate_us) if self.r_body_camera is not None else None
         if att is None:
             return np.eye(3)
