@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
 import dataclasses
 import json
 import os
 import signal
 import threading
+from collections.abc import Callable
 
 import cv2
 

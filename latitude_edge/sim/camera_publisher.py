@@ -154,8 +154,7 @@ class CameraPublisher:
     def warm_up(self, frames: int = 2) -> float:
         """Render the first tick's view ``frames`` times (the renderer builds its caches on the
         first call); returns the last render time in ms, which seeds the scheduler's estimate."""
-        state = self._trajectory.state(0)
-        c2w = camera_c2w(state.position_ned_m, state.r_ned_body, self._mount, self._geo)
+        c2w = self._tick_c2w(0)
         for _ in range(frames):
             t0 = time.perf_counter()
             render_view(self._city, self.camera, c2w, self._lighting, self.render_scale)
@@ -166,19 +165,14 @@ class CameraPublisher:
         """``(tick, camera c2w)`` of every tick the camera exposes in the first ``duration_s``
         seconds of flight, plus the render-ahead margin (ticks in ``off`` intervals excluded)."""
         last = int(np.ceil(duration_s * 1e6 / self._period_us)) + LOOKAHEAD_FRAMES
-        poses = []
-        for k in range(last + 1):
-            if not self._is_off(k * self._period_us):
-                state = self._trajectory.state(k * self._period_us)
-                poses.append((k, camera_c2w(state.position_ned_m, state.r_ned_body, self._mount, self._geo)))
-        return poses
+        return [(k, self._tick_c2w(k)) for k in range(last + 1) if not self._is_off(k * self._period_us)]
 
     def use_views(self, views: dict[int, RenderedView]) -> None:
         """Publish these pre-rendered views (by tick, at :attr:`render_scale`; see
         :mod:`.prerender`) instead of rendering live; the camera stops after the last one."""
         if self._threads[0].is_alive():
             raise RuntimeError("CameraPublisher.use_views: call it before start()")
-        expected = self.camera.scaled(self.render_scale) if self.render_scale != 1.0 else self.camera
+        expected = self.camera.scaled(self.render_scale)
         for k, view in views.items():
             if view.image.shape != (expected.height, expected.width, 3) or view.image.dtype != np.uint8:
                 raise ValueError(f"pre-rendered view {k}: expected ({expected.height}, {expected.width}, 3) uint8 at render "
@@ -263,11 +257,15 @@ class CameraPublisher:
         if self._views is not None:
             view = self._views.get(k)
             return None if view is None else (fit_to_camera(view.image, self.camera), view.render_ms)
-        state = self._trajectory.state(k * self._period_us)
+        c2w = self._tick_c2w(k)
         t0 = time.perf_counter()
-        image = render_view(self._city, self.camera, camera_c2w(state.position_ned_m, state.r_ned_body, self._mount, self._geo),
-                            self._lighting, self.render_scale)
+        image = render_view(self._city, self.camera, c2w, self._lighting, self.render_scale)
         return image, (time.perf_counter() - t0) * 1e3
+
+    def _tick_c2w(self, k: int) -> np.ndarray:
+        """The camera's c2w (3, 4, metric DRB) at tick ``k``'s exposure."""
+        state = self._trajectory.state(k * self._period_us)
+        return camera_c2w(state.position_ned_m, state.r_ned_body, self._mount, self._geo)
 
     def _publish_loop(self) -> None:
         """Release each rendered frame ``readout_ms`` after its exposure; drop it when too late."""

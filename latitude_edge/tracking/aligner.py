@@ -197,8 +197,9 @@ class AlignResult:
     ``(a, b)`` solved for (camera-frame right perturbation; metres, radians, intensity);
     ``residual_variance`` ``sum w r^2 / (n - P)``; ``rms`` of the plain residuals over the
     ``points`` valid points; ``valid_fraction``: of the keyframe's finest points, those valid;
-    ``inlier_fraction``: of the valid ones, those with ``|r| <= huber_delta``; ``iterations`` per level (finest first); ``converged``:
-    the finest level stopped on a tolerance, not on its iteration cap.
+    ``inlier_fraction``: of the valid ones, those with ``|r| <= huber_delta``; ``iterations``
+    per level (finest first); ``converged``: the finest level stopped on a tolerance, not on
+    its iteration cap.
     """
 
     c2w: np.ndarray

@@ -319,7 +319,7 @@ class MotionModel:
         if not samples.add(_check_time(t_us, "local position t_us"), ned, rate):
             return
         unturn = _rz(-self._heading_steps_rad)  # into the heading frame of the increments
-        if before is None or not odometry.t:
+        if before is None:
             odometry.add(t_us, unturn @ ned, None if rate is None else unturn @ rate)
             return
         t0, p0, v0 = before
