@@ -10,6 +10,7 @@ from latitude_edge.frames import Normalisation
 from latitude_edge.nerf.config import CellLayout, FieldConfig, SamplingConfig
 from latitude_edge.nerf.field import MegaNeRFField
 from latitude_edge.nerf.mega_nerf import MegaNeRF
+from latitude_edge.nerf.precision import field_precision
 from latitude_edge.nerf.renderer import MapRenderer, render_rays
 from latitude_edge.nerf.routing import routing_weights
 from latitude_edge.nerf.sampling import ray_bounds
@@ -232,3 +233,20 @@ def test_cells_near_and_cell_subset():
     only0, _ = renderer.render_pixels(CAMERA, torch.tensor(pose()), uv, 0, cells=[0])
     both, _ = renderer.render_pixels(CAMERA, torch.tensor(pose()), uv, 0)
     assert not torch.allclose(only0, both)
+
+
+def test_bfloat16_field_precision_is_close_float32_out_and_scoped():
+    renderer = MapRenderer(make_model().requires_grad_(False), NORM, SAMPLING)
+    uv = torch.tensor([[0.5, 0.5], [3.2, 2.7], [7.5, 5.5], [4.0, 1.0]], dtype=torch.float64)
+    exact = renderer.render_pixels(CAMERA, pose(), uv, 1)
+    with field_precision("bfloat16"):
+        low = renderer.render_pixels(CAMERA, pose(), uv, 1)
+    after = renderer.render_pixels(CAMERA, pose(), uv, 1)
+    assert [t.dtype for t in low] == [torch.float32, torch.float32]
+    rgb_err = (low[0] - exact[0]).abs()
+    assert 0 < rgb_err.max() < 0.02  # bfloat16 really ran, and stays close
+    assert ((low[1] - exact[1]).abs() / exact[1]).max() < 0.02
+    for a, b in zip(after, exact):  # the context did not outlive its block
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="precision: expected one of float32, bfloat16, got 'half'"):
+        field_precision("half")

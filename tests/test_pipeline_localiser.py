@@ -105,7 +105,14 @@ def test_tracking_follows_the_path_with_keyframes_renewed_off_line(flight):
         assert np.all(sigma > 0) and sigma[:3].max() < 1.0
         assert {"pyramid", "align", "total"} <= set(s.result.timing_ms)
     # The flight covers 14 m; keyframes are renewed every 2.5 m, all by the worker.
-    assert localiser.status()["counters"]["keyframes_renewed"] >= 3
+    status = localiser.status()
+    renewed = status["counters"]["keyframes_renewed"]
+    assert renewed >= 3
+    timing = status["keyframes"]
+    assert timing["renewal_lag_ms"]["n"] == renewed
+    assert timing["render_ms"]["n"] >= renewed  # every install was rendered; a last render may be waiting
+    assert 0 < timing["render_cpu_ms"]["mean"] <= timing["render_cpu_ms"]["max"]
+    assert 0 < timing["render_ms"]["mean"] <= timing["render_ms"]["p95"] <= timing["render_ms"]["max"]
 
 
 def test_stale_and_garbage_frames_give_no_pose_and_tracking_resumes(flight):

@@ -41,6 +41,7 @@ def _options(scene, **changes):
     ({"tracker": {"max_rms": -1.0}}, r"\[localiser.options\] tracker: tracker.max_rms: expected a positive number"),
     ({"tracker": {"keyframe": {"levels": 3}}}, r"tracker.align.iterations: expected 3 entries"),
     ({"tracker": {"keyframe": {"sides": 3}}}, r"\[localiser.options\] tracker.keyframe: unknown key\(s\) \['sides'\]"),
+    ({"tracker": {"keyframe": {"precision": "fp16"}}}, r"\[localiser.options\] tracker.keyframe: keyframe.precision: expected one of float32, bfloat16"),
     ({"tracker": {"renew_inline": True}}, r"\[localiser.options\] tracker.renew_inline: not an option"),
     ({"keyframe_appearance": "best"}, r"\[localiser.options\] keyframe_appearance: expected 'refined' or an embedding row index"),
     ({"keyframe_samples": [1, 2]}, r"\[localiser.options\] keyframe_samples: expected \[\] or \[coarse >= 2, fine >= 0\]"),
@@ -74,15 +75,16 @@ def test_defaults_and_overrides(scene, tmp_path):
     assert (opts.tile_cache_bytes, opts.prior_threads, opts.torch_threads, opts.failures_before_relocalise) == (512 << 20, 1, 1, 2)
     assert opts.refine == preset("edge") and opts.keyframe_appearance == "refined" and opts.keyframe_samples is None
     assert opts.anchor_max_age_s == 120.0
-    assert not opts.tracker.renew_inline and opts.tracker.keyframe.levels == 4
+    assert not opts.tracker.renew_inline and opts.tracker.keyframe.levels == 4 and opts.tracker.keyframe.precision == "float32"
     opts = parse_options(_options(scene, tile_cache_mb=1.5, refine_preset="paper", refine={"steps": 7, "appearance": "mean"},
                                   tracker={"renew_translation_m": 3.0, "gain_range": [0.5, 2.0],
-                                           "keyframe": {"levels": 3}, "align": {"iterations": [1, 2, 3]}},
+                                           "keyframe": {"levels": 3, "precision": "bfloat16"}, "align": {"iterations": [1, 2, 3]}},
                                   keyframe_appearance=2, keyframe_samples=[8, 0]), tmp_path)
     assert opts.tile_cache_bytes == int(1.5 * (1 << 20))
     assert (opts.refine.steps, opts.refine.appearance, opts.refine.rays_per_step) == (7, "mean", 2048)  # paper preset
     assert opts.tracker.renew_translation_m == 3.0 and opts.tracker.gain_range == (0.5, 2.0)
     assert opts.tracker.align.iterations == (1, 2, 3) and opts.keyframe_appearance == 2 and opts.keyframe_samples == (8, 0)
+    assert opts.tracker.keyframe.precision == "bfloat16"
 
 
 def _write_config(directory, options: dict) -> str:

@@ -82,6 +82,28 @@ def test_cancel_aborts_a_running_job_at_its_next_poll():
         new = worker.cancel()
         assert worker.wait_idle(30.0)  # the job raised Cancelled at its next poll
         assert worker.take(gen) is None and worker.take(new) is None and polls
+        assert worker.timings() == []  # a cancelled render is not timed
+    finally:
+        worker.close()
+
+
+def test_worker_times_finished_renders_in_wall_clock_and_thread_cpu():
+    worker = KeyframeWorker()
+
+    def sleepy(poll):
+        time.sleep(0.05)  # waiting, as for a core taken by another thread: wall time, no CPU time
+        return "keyframe"
+
+    try:
+        gen = worker.cancel()
+        worker.submit(gen, sleepy)
+        assert worker.wait_idle(30.0) and worker.take(gen) == "keyframe"
+        worker.submit(gen, _tile_gone)
+        assert worker.wait_idle(30.0)
+        with pytest.raises(OSError):
+            worker.take(gen)
+        [(wall, cpu)] = worker.timings()  # the failed render is not timed
+        assert wall >= 0.05 and 0 <= cpu < 0.04
     finally:
         worker.close()
 

@@ -110,6 +110,8 @@ def test_keyframe_points_and_dropped_patches():
         keyframe_from_samples(SMALL, np.eye(4), uv, rgb, depth, config)
     with pytest.raises(ValueError, match="keyframe.patches"):
         KeyframeConfig(patches=0)
+    with pytest.raises(ValueError, match="keyframe.precision: expected one of float32, bfloat16, got 'float16'"):
+        KeyframeConfig(precision="float16")
 
 
 def test_a_sloped_plane_is_kept_and_a_step_is_not():
@@ -153,7 +155,9 @@ def _textured_plane_map() -> MapRenderer:
     return MapRenderer(model, Normalisation(np.zeros(3), 100.0), sampling)
 
 
-def test_keyframe_rendered_through_a_field_tracks_its_renders():
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+def test_keyframe_rendered_through_a_field_tracks_its_renders(precision):
+    # A bfloat16 keyframe (the field's matrix products) against float32 frames: the same bounds.
     renderer = _textured_plane_map()
     camera = PinholeCamera(96, 48, 48.0, 48.0, 48.0, 24.0)
     c2w_a = look_at((-60.0, 0.0, 30.0), (0.0, 0.0, -30.0))
@@ -161,7 +165,7 @@ def test_keyframe_rendered_through_a_field_tracks_its_renders():
     c2w_b = np.concatenate([c2w_a, [[0, 0, 0, 1]]]) @ step
     rgb_a, _ = renderer.render_image(camera, torch.from_numpy(c2w_a), 0)
     # A 96 x 48 frame: three levels (a basin of ~2.5 pixels, enough for this 3-pixel motion).
-    kf = render_keyframe(renderer, camera, c2w_a, Pyramid.build(rgb_a, 3), 0, KeyframeConfig(levels=3, patches=64))
+    kf = render_keyframe(renderer, camera, c2w_a, Pyramid.build(rgb_a, 3), 0, KeyframeConfig(levels=3, patches=64, precision=precision))
     assert kf.point_counts == (1024, 256, 64)
     world = kf.levels[0].points @ c2w_a[:, :3].T + c2w_a[:, 3]
     np.testing.assert_allclose(world[:, 0], -2.0, atol=0.01)  # on the plane

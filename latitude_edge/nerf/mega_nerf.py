@@ -73,9 +73,10 @@ class MegaNeRF(nn.Module):
                   xyz_band_weights, dir_band_weights, sigma_noise)
             for s in range(0, n, chunk)
         ]
+        # Under a bfloat16 field precision the layers answer in bfloat16: blend in the points' dtype.
         if len(outputs) == 1:
-            return outputs[0]
-        return torch.cat([o[0] for o in outputs]), torch.cat([o[1] for o in outputs])
+            return outputs[0][0].to(xyz.dtype), outputs[0][1].to(xyz.dtype)
+        return torch.cat([o[0] for o in outputs]).to(xyz.dtype), torch.cat([o[1] for o in outputs]).to(xyz.dtype)
 
 
 def _per_point(appearance: torch.Tensor, n: int) -> bool:

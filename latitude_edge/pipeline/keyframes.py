@@ -11,13 +11,16 @@ becomes such a job). Poses are metric DRB c2w (3, 4).
 
 from __future__ import annotations
 
+import collections
 import threading
+import time
 from collections.abc import Callable
 
 import numpy as np
 import torch
 
 from ..camera import PinholeCamera
+from ..nerf.precision import field_precision
 from ..nerf.renderer import MapRenderer
 from ..tracking import Keyframe, KeyframeConfig, Pyramid, keyframe_from_samples, keyframe_pixels
 
@@ -31,14 +34,15 @@ def render_keyframe_polled(renderer: MapRenderer, camera: PinholeCamera, c2w: np
                            appearance: int | torch.Tensor, config: KeyframeConfig, chunk_rays: int,
                            poll: Callable[[], None]) -> Keyframe:
     """The keyframe of :func:`latitude_edge.tracking.render_keyframe` (pixels chosen on ``guide``,
-    the pyramid of the frame at ``c2w``), rendered ``chunk_rays`` rays per call with ``poll()``
-    before each call."""
+    the pyramid of the frame at ``c2w``), rendered ``chunk_rays`` rays per call at
+    ``config.precision`` with ``poll()`` before each call."""
     uv = torch.from_numpy(keyframe_pixels(guide, config))
     pose = torch.as_tensor(np.asarray(c2w, dtype=np.float64))
     rgb, depth = [], []
     for start in range(0, uv.shape[0], chunk_rays):
         poll()
-        c, d = renderer.render_pixels(camera, pose, uv[start:start + chunk_rays], appearance)
+        with field_precision(config.precision):
+            c, d = renderer.render_pixels(camera, pose, uv[start:start + chunk_rays], appearance)
         rgb.append(c.double())
         depth.append(d.double())
     if not rgb:
@@ -49,15 +53,21 @@ def render_keyframe_polled(renderer: MapRenderer, camera: PinholeCamera, c2w: np
 #: ``job(poll) -> Keyframe``: a render the worker runs, calling ``poll()`` between chunks.
 RenderJob = Callable[[Callable[[], None]], Keyframe]
 
+#: Finished renders whose timings :class:`KeyframeWorker` keeps.
+TIMING_WINDOW = 512
+
 
 class KeyframeWorker:
     """One background thread rendering one keyframe at a time (see the module docstring).
 
-    ``torch_threads``: torch intra-op threads set on the worker thread.
+    ``torch_threads``: torch intra-op threads set on the worker thread. The wall-clock and
+    thread CPU seconds of the last :data:`TIMING_WINDOW` finished renders are kept
+    (:meth:`timings`): their ratio shows how much the other threads and processes delayed them.
     """
 
     def __init__(self, torch_threads: int = 1) -> None:
         self._torch_threads = torch_threads
+        self._timings: collections.deque[tuple[float, float]] = collections.deque(maxlen=TIMING_WINDOW)
         self._cv = threading.Condition()
         self._job: tuple[int, RenderJob] | None = None
         self._busy = False
@@ -108,6 +118,11 @@ class KeyframeWorker:
             self._cv.notify_all()
         self._thread.join(timeout=5.0)
 
+    def timings(self) -> list[tuple[float, float]]:
+        """``(wall_s, cpu_s)`` of the last finished renders (cancelled and failed ones excluded), oldest first."""
+        with self._cv:
+            return list(self._timings)
+
     def _poll(self, generation: int) -> None:
         if generation != self._generation:
             raise Cancelled
@@ -123,6 +138,7 @@ class KeyframeWorker:
                 self._job = None
                 self._busy = True
             keyframe, error = None, None
+            wall, cpu = time.perf_counter(), time.thread_time()
             try:
                 keyframe = job(lambda: self._poll(generation))
             except Cancelled:
@@ -130,6 +146,8 @@ class KeyframeWorker:
             except Exception as e:  # handed to the daemon thread by take()
                 error = e
             with self._cv:
+                if keyframe is not None:
+                    self._timings.append((time.perf_counter() - wall, time.thread_time() - cpu))
                 self._busy = False
                 if generation == self._generation and (keyframe is not None or error is not None):
                     self._done = (generation, keyframe, error)

@@ -80,7 +80,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -99,7 +99,7 @@ from ..tracking.motion_model import SOURCE_HOLD, SOURCE_POSITION, Prediction
 from ..tracking.tracker import pose_difference
 from .autopilot import AutopilotFeed
 from .global_fix import FixRejected, GlobalFix, global_fix
-from .keyframes import Cancelled, KeyframeWorker, RenderJob, render_keyframe_polled
+from .keyframes import TIMING_WINDOW, Cancelled, KeyframeWorker, RenderJob, render_keyframe_polled
 from .map_view import MapView
 from .options import PipelineOptions
 
@@ -116,6 +116,15 @@ class PriorSource(Protocol):
 
     def predict(self, rgb: np.ndarray) -> PriorEstimate:
         """Prior pose for an RGB frame (H, W, 3)."""
+
+
+def _summary_ms(seconds: list[float]) -> dict[str, float | int]:
+    """``{n, mean, p95, max}`` in milliseconds of ``seconds`` (``{n: 0}`` when empty)."""
+    if not seconds:
+        return {"n": 0}
+    ms = 1e3 * np.asarray(seconds)
+    return {"n": len(ms), "mean": round(float(ms.mean()), 1), "p95": round(float(np.percentile(ms, 95)), 1),
+            "max": round(float(ms.max()), 1)}
 
 
 def _poller(control: ProcessControl) -> Callable[[], None]:
@@ -156,7 +165,7 @@ class PipelineLocaliser:
         self._verified = False  # the current track has a pose verified by tracking (not just its fix)
         self._anchor: tuple[int, np.ndarray] | None = None  # the last verified pose of a dropped track
         self._renewal_requested_us = 0  # capture time of the frame that asked for the pending keyframe
-        self._renewal_lag_us = 0  # request -> install, capture-time microseconds (running mean)
+        self._renewal_lags_s: deque[float] = deque(maxlen=TIMING_WINDOW)  # request -> install, capture-time seconds
         self._failures = 0
         self._last_usec = -1
         self._counters: Counter[str] = Counter()
@@ -207,10 +216,17 @@ class PipelineLocaliser:
 
     def status(self) -> dict[str, Any]:
         """JSON-ready state: ``tracking``, consecutive ``failures``, the capture time of the last
-        frame processed (``last_frame_usec``), the keyframe renewal lag (``renewal_lag_ms``, the
-        running mean of request -> install), ``counters``, ``last_failure`` and the tile cache (``tiles``)."""
+        frame processed (``last_frame_usec``), ``keyframes`` (over the last renewals: the
+        ``renewal_lag_ms`` from the requesting frame's capture to the frame that installed the
+        keyframe, and the worker's ``render_ms`` wall clock and ``render_cpu_ms`` thread CPU, each
+        ``{n, mean, p95, max}``), ``counters``, ``last_failure`` and the tile cache (``tiles``)."""
+        timings = self._worker.timings()
+        with self._counters_lock:
+            lags = list(self._renewal_lags_s)
+        keyframes = {"renewal_lag_ms": _summary_ms(lags), "render_ms": _summary_ms([t[0] for t in timings]),
+                     "render_cpu_ms": _summary_ms([t[1] for t in timings])}
         return {"tracking": self.tracking, "failures": self._failures, "last_frame_usec": self._last_usec,
-                "renewal_lag_ms": self._renewal_lag_us / 1000.0, "counters": self._counters_copy(),
+                "keyframes": keyframes, "counters": self._counters_copy(),
                 "last_failure": self._last_failure, "tiles": self.view.store.stats().to_dict()}
 
     def close(self) -> None:
@@ -264,8 +280,8 @@ class PipelineLocaliser:
         if keyframe is not None:
             self._tracker.set_keyframe(keyframe)
             self._count("keyframes_renewed")
-            lag = max(now_us - self._renewal_requested_us, 0)
-            self._renewal_lag_us = round(0.5 * (self._renewal_lag_us + lag))
+            with self._counters_lock:
+                self._renewal_lags_s.append(max(now_us - self._renewal_requested_us, 0) * 1e-6)
 
     def _acquire(self, frame: Frame, control: ProcessControl, t0: float) -> LocalisationResult | None:
         progress = _poller(control)

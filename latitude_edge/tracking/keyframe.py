@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from ..camera import PinholeCamera
+from ..nerf.precision import check_precision, field_precision
 from ..nerf.renderer import MapRenderer
 from .pyramid import Pyramid, luma
 
@@ -41,7 +42,8 @@ class KeyframeConfig:
     a patch is dropped when the inverse depths of its rays deviate from their best affine
     function of (u, v) (what a plane gives) by more than this fraction of their mean: a depth
     edge, where occlusion and parallax break the warp; so is a patch with a ray of
-    non-finite depth (sky) or one longer than ``max_depth_m``.
+    non-finite depth (sky) or one longer than ``max_depth_m``. ``precision``: of the map
+    field's matrix products in the render (:mod:`latitude_edge.nerf.precision`).
     """
 
     levels: int = 4
@@ -49,6 +51,7 @@ class KeyframeConfig:
     min_score: float = 0.01
     max_plane_deviation: float = 0.03
     max_depth_m: float = 2000.0
+    precision: str = "float32"
 
     def __post_init__(self) -> None:
         for name in ("levels", "patches"):
@@ -59,6 +62,7 @@ class KeyframeConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"keyframe.{name}: expected a non-negative number, got {v!r}")
+        check_precision(self.precision, "keyframe.precision")
 
     @property
     def patch_size(self) -> int:
@@ -225,15 +229,17 @@ def render_keyframe(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarra
     """Keyframe rendered through the map at ``c2w`` (3, 4) metric DRB, pixels chosen on ``guide``
     (the pyramid of the observed frame at that pose, same size as ``camera``).
 
-    One :meth:`MapRenderer.render_pixels` call, no gradients; ``appearance`` and ``cells`` are
-    passed on (an embedding index or vector; the cells to route through, default all).
+    One :meth:`MapRenderer.render_pixels` call at ``config.precision``, no gradients;
+    ``appearance`` and ``cells`` are passed on (an embedding index or vector; the cells to route
+    through, default all).
     """
     s = config.patch_size
     if guide.size != (camera.width // s * s, camera.height // s * s):
         raise ValueError(f"keyframe guide: expected a pyramid of a {camera.width}x{camera.height} image, got level 0 {guide.size}")
     uv = keyframe_pixels(guide, config)
     pose = torch.as_tensor(np.asarray(c2w, dtype=np.float64))
-    rgb, depth = renderer.render_pixels(camera, pose, torch.from_numpy(uv), appearance, cells=cells)
+    with field_precision(config.precision):
+        rgb, depth = renderer.render_pixels(camera, pose, torch.from_numpy(uv), appearance, cells=cells)
     return keyframe_from_samples(camera, c2w, uv, rgb.double().cpu().numpy(), depth.double().cpu().numpy(), config)
 
 
