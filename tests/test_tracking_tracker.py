@@ -250,6 +250,75 @@ def test_a_frame_failing_the_odometry_alone_is_realigned_from_the_carried_pose(m
         assert tracker.motion.last[0] == 2 * FRAME_US and tracker.keyframe is keyframe
 
 
+def test_a_right_fit_failing_a_slid_prediction_is_realigned_from_the_carried_reference(monkeypatch):
+    """Frames 1 and 2 are accepted 0.5 and 1.2 m off sideways (a slide, each step inside the
+    1 m prior gate). Frame 3's right fit is then 1.2 m from its prediction, carried from the slid
+    frame 2: a prior failure alone. Aligned again from the window's reference (frame 0, true)
+    carried by the autopilot's increments, it passes and is taken as ``realigned``."""
+    import latitude_edge.tracking.tracker as module
+
+    real_align = module.align
+    slide_m = {1: 0.5, 2: 1.2}
+
+    def sliding(*args, **kwargs):
+        result = real_align(*args, **kwargs)
+        offset = slide_m.get(frame_index[0], 0.0)
+        if offset:
+            c2w = result.c2w.copy()
+            c2w[:, 3] += offset * c2w[:, 0]  # along the camera's x axis: sideways
+            return replace(result, c2w=c2w)
+        return result
+
+    config = replace(CONFIG, odometry_window_s=0.3, odometry_gate_m=5.0, gate_translation_m=1.0, height_prior_m=50.0,
+                     renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
+    motion = MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT)
+    for k in range(5):
+        _feed_autopilot(motion, k)
+    tracker = Tracker(CAMERA, ray_source(config.keyframe), config, motion)
+    tracker.start(0, frame(0)[0], pose(0))
+    monkeypatch.setattr(module, "align", sliding)
+    frame_index = [0]
+    for k in (1, 2):
+        frame_index[0] = k
+        out = tracker.track(k * FRAME_US, frame(k)[0])
+        assert out.ok and not out.realigned and abs(pose_difference(out.c2w, pose(k))[0] - slide_m[k]) < 0.25
+    frame_index[0] = 3
+    out = tracker.track(3 * FRAME_US, frame(3)[0])
+    assert out.ok and out.realigned, (out.failures, out.realign_failures)
+    assert pose_difference(out.c2w, pose(3))[0] < 0.25
+    assert pose_difference(out.prediction.c2w, pose(3))[0] < 0.25  # the carried reference, not the slid prediction
+
+
+@pytest.mark.parametrize("shift_m, rejected", [(0.0, False), (1.5, True)])
+def test_a_new_keyframe_that_misleads_the_first_frame_is_dropped(shift_m, rejected):
+    """A renewal rendered at frame 2 but placed ``shift_m`` sideways (a map that renders its part
+    shifted): frame 3 aligned to it lands that far off, past the 1 m prior gate, and its
+    realignment too. Aligned to the keyframe it replaced, frame 3 passes: the new keyframe is
+    dropped and a renewal asked for at frame 3. A right renewal is simply used."""
+    config = replace(CONFIG, gate_translation_m=1.0, odometry_window_s=0.3, height_prior_m=50.0, renew_inline=False,
+                     renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
+    motion = MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT)
+    for k in range(5):
+        _feed_autopilot(motion, k)
+    source = ray_source(config.keyframe)
+    tracker = Tracker(CAMERA, source, config, motion)
+    first = tracker.start(0, frame(0)[0], pose(0))
+    for k in (1, 2):
+        assert tracker.track(k * FRAME_US, frame(k)[0]).ok
+    renewal = source(CAMERA, pose(2), tracker.pyramid(frame(2)[0]))
+    placed = renewal.c2w.copy()
+    placed[:, 3] += shift_m * placed[:, 0]  # its points move with it: frames aligned to it land shifted
+    tracker.set_keyframe(replace(renewal, c2w=placed))
+    out = tracker.track(3 * FRAME_US, frame(3)[0])
+    assert out.ok and out.keyframe_rejected is rejected, (out.failures, out.realign_failures)
+    assert pose_difference(out.c2w, pose(3))[0] < 0.25
+    if rejected:
+        assert tracker.keyframe is first and out.keyframe_requested and tracker.request.t_us == 3 * FRAME_US
+        assert "fall_back" in out.timings_s
+    else:
+        assert tracker.keyframe.c2w is placed and not out.keyframe_requested
+
+
 def test_medoid_is_the_consensus_pose_not_an_outlier():
     poses = [pose(1).copy() for _ in range(5)]
     for k, p in enumerate(poses):

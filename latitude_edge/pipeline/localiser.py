@@ -446,6 +446,8 @@ class PipelineLocaliser:
         out = tracker.track(frame.capture_usec, frame.image)
         if out.realigned:
             self._count("realigned")
+        if out.keyframe_rejected:
+            self._count("keyframes_rejected")
         if out.keyframe_requested:
             self._submit_renewal()
         if not out.ok:

@@ -32,10 +32,21 @@ Quality gate (any failing check fails the frame):
   single oldest pose, and one accepted outlier (1.4 m / 1.6 deg in a demo flight) then failed
   the frames four seconds later and sent their realignments to the wrong place.
 
-Realignment: a frame that fails the odometry gate alone is aligned once more in the same call,
-from the window's reference carried to it by the autopilot's increments, against the
-current keyframe (no render: the slide was slow, the keyframe is still in view) and gated like a
-tracked frame, the prediction check against that carried pose. If it passes, the tracker
+Realignment: a frame that fails only the prior and/or odometry gates is aligned once more in
+the same call, from the window's reference carried to it by the autopilot's increments, against
+the current keyframe (no render: the slide was slow, the keyframe is still in view) and gated
+like a tracked frame, the prediction check against that carried pose. A prior failure alone is
+either a fit that jumped to a wrong minimum or a right fit whose prediction came from poses that
+had slid (in a demo flight, six right frames in a row failed it that way, 1.9 m from a slid
+prediction, and the track relocked); the carried reference tells which.
+
+A renewal that misleads: a fresh keyframe can render its part of a blurry map shifted, so that
+every frame aligned to it lands 0.7-1 m from the truth while its residuals are low (demo flight
+s7-5: twice, each time six frames in a row failed the prior gate and the track relocked, while
+the keyframe it replaced, 5 m behind, still tracked to 0.1 m). So when the first frame on a new
+keyframe fails the prior or odometry gates only, its realignment too, it is aligned to the
+replaced keyframe from the prediction; if that passes the new keyframe is dropped
+(``TrackResult.keyframe_rejected``) and a renewal is asked for at the frame's pose. If it passes, the tracker
 rewinds to the reference (:meth:`Tracker.rewind`: the later poses slid), takes the frame's
 pose (``TrackResult.realigned``) and asks for a keyframe there, replacing any pending request
 (asked for at a slid pose). A slide then costs no frame: it used to cost a streak of failed
@@ -112,6 +123,8 @@ _RMS_FLOOR = 0.005
 KeyframeSource = Callable[[PinholeCamera, np.ndarray, Pyramid], Keyframe]
 #: At most this many poses of the odometry window's oldest quarter are carried to find its reference.
 _REFERENCE_CANDIDATES = 7
+#: Failures that say the pose disagrees with the prediction or the odometry, not that the fit is poor: realigned.
+_GEOMETRIC_FAILURES = frozenset({"prior", "odometry"})
 
 
 @dataclass(frozen=True)
@@ -181,7 +194,9 @@ class TrackResult:
     ``timings_s`` seconds per stage (``pyramid``, ``align``, ``keyframe``; :meth:`Tracker.relocate`: ``align``
     over all its starts, ``keyframe``; a realignment adds ``realign``); ``realigned``: the pose
     is the realignment's from the carried odometry (see the module docstring);
-    ``realign_failures``: the gates a realignment failed on (empty when none was tried or it passed).
+    ``realign_failures``: the gates a realignment failed on (empty when none was tried or it passed);
+    ``keyframe_rejected``: the keyframe installed for this frame was dropped, the pose is the
+    one aligned to the keyframe it had replaced (see the module docstring).
     """
 
     t_us: int
@@ -198,6 +213,7 @@ class TrackResult:
     timings_s: dict[str, float]
     realigned: bool = False
     realign_failures: tuple[str, ...] = ()
+    keyframe_rejected: bool = False
 
 
 @dataclass(frozen=True)
@@ -252,6 +268,7 @@ class Tracker:
         self.request: KeyframeRequest | None = None
         self.exposure = (1.0, 0.0)
         self._baseline_rms: float | None = None
+        self._replaced: tuple[Keyframe, float | None] | None = None  # the keyframe the last install replaced, for one frame
         self._history: deque[tuple[int, np.ndarray]] = deque()  # accepted (t_us, c2w) of the odometry window
 
     @property
@@ -267,7 +284,9 @@ class Tracker:
         return Pyramid.build(image, self.config.keyframe.levels, "frame")
 
     def set_keyframe(self, keyframe: Keyframe) -> None:
-        """Install a keyframe (e.g. rendered for :attr:`request`); clears the request."""
+        """Install a keyframe (e.g. rendered for :attr:`request`); clears the request. The one it
+        replaces is kept for the next frame (see the module docstring, "a renewal that misleads")."""
+        self._replaced = None if self.keyframe is None else (self.keyframe, self._baseline_rms)
         self.keyframe = keyframe
         self.request = None
         self._baseline_rms = None
@@ -283,6 +302,7 @@ class Tracker:
         self._history = deque([(t_us, pose)])
         self.exposure = (float(exposure[0]), float(exposure[1]))
         self.set_keyframe(self.source(self.camera, pose, pyramid))
+        self._replaced = None  # a previous track's keyframe
         return self.keyframe
 
     def rewind(self, t_us: int) -> bool:
@@ -315,11 +335,30 @@ class Tracker:
         prediction = self.predict(t_us)
         pyramid = self.pyramid(image)
         t1 = time.perf_counter()
+        replaced, self._replaced = self._replaced, None
         out = self._accept(t_us, pyramid, prediction, self._align(t_us, pyramid, prediction), 0.0,
                            {"pyramid": t1 - t0, "align": time.perf_counter() - t1})
-        if out.failures == ("odometry",):
-            return self._realign(t_us, pyramid, out)
+        if out.failures and set(out.failures) <= _GEOMETRIC_FAILURES:
+            out = self._realign(t_us, pyramid, out)
+            if not out.ok and replaced is not None:
+                out = self._fall_back(t_us, pyramid, prediction, replaced, out)
         return out
+
+    def _fall_back(self, t_us: int, pyramid: Pyramid, prediction: Prediction, replaced: tuple[Keyframe, float | None],
+                   failed: TrackResult) -> TrackResult:
+        """The first frame on a new keyframe failed the prior or odometry gates only, realigned
+        too: align it to the keyframe that one replaced, from the prediction. If that passes, the
+        new keyframe is dropped and one is asked for at the frame's pose; else ``failed`` (the
+        new keyframe stays)."""
+        t0 = time.perf_counter()
+        new = (self.keyframe, self._baseline_rms)
+        self.keyframe, self._baseline_rms = replaced
+        out = self._accept(t_us, pyramid, prediction, self._align(t_us, pyramid, prediction), 0.0,
+                           {**failed.timings_s, "fall_back": time.perf_counter() - t0}, renew=True)
+        if not out.ok:
+            self.keyframe, self._baseline_rms = new
+            return failed
+        return replace(out, keyframe_rejected=True)
 
     def _align(self, t_us: int, pyramid: Pyramid, prediction: Prediction) -> AlignResult:
         """Align the frame to the keyframe from ``prediction`` with the tracking priors."""
@@ -330,10 +369,13 @@ class Tracker:
                      gravity_prior(self.motion, cfg, t_us), rotation, self._height_prior(t_us, prediction))
 
     def _realign(self, t_us: int, pyramid: Pyramid, failed: TrackResult) -> TrackResult:
-        """The realignment of a frame that failed the odometry gate alone (see the module
-        docstring); ``failed`` when it fails too."""
+        """The realignment of a frame that failed the prior or odometry gates only (see the
+        module docstring); ``failed`` when it fails too or there is no reference to start from."""
         t0 = time.perf_counter()
-        _, _, carried = self._reference(t_us, 0)  # the gate that failed found it
+        reference = self._reference(t_us, 0)
+        if reference is None:  # a prior failure with no autopilot increments to carry a reference
+            return failed
+        carried = reference[2]
         prediction = Prediction(t_us, carried, SOURCE_ATTITUDE, SOURCE_POSITION)
         result = self._align(t_us, pyramid, prediction)
         cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
@@ -356,6 +398,7 @@ class Tracker:
             raise RuntimeError("tracker: call start() with a global fix before relocate()")
         t0 = time.perf_counter()
         self.set_keyframe(keyframe)
+        self._replaced = None  # the track had failed on it
         self._history.clear()  # the relocated pose starts a new odometry window
         gravity = gravity_prior(self.motion, self.config, t_us)
         height = self._height_prior(t_us, prediction)
