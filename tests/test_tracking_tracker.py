@@ -289,12 +289,13 @@ def test_a_right_fit_failing_a_slid_prediction_is_realigned_from_the_carried_ref
     assert pose_difference(out.prediction.c2w, pose(3))[0] < 0.25  # the carried reference, not the slid prediction
 
 
-@pytest.mark.parametrize("shift_m, rejected", [(0.0, False), (1.5, True)])
-def test_a_new_keyframe_that_misleads_the_first_frame_is_dropped(shift_m, rejected):
+@pytest.mark.parametrize("shift_m, dim, rejected", [(0.0, 1.0, False), (1.5, 1.0, True), (0.0, 0.1, True)])
+def test_a_new_keyframe_that_misleads_the_first_frame_is_dropped(shift_m, dim, rejected):
     """A renewal rendered at frame 2 but placed ``shift_m`` sideways (a map that renders its part
     shifted): frame 3 aligned to it lands that far off, past the 1 m prior gate, and its
-    realignment too. Aligned to the keyframe it replaced, frame 3 passes: the new keyframe is
-    dropped and a renewal asked for at frame 3. A right renewal is simply used."""
+    realignment too; or rendered ``dim`` times as bright: the fit needs a gain past the gain
+    range (an ``exposure`` failure). Aligned to the keyframe it replaced, frame 3 passes: the new
+    keyframe is dropped and a renewal asked for at frame 3. A right renewal is simply used."""
     config = replace(CONFIG, gate_translation_m=1.0, odometry_window_s=0.3, height_prior_m=50.0, renew_inline=False,
                      renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
     motion = MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT)
@@ -308,7 +309,8 @@ def test_a_new_keyframe_that_misleads_the_first_frame_is_dropped(shift_m, reject
     renewal = source(CAMERA, pose(2), tracker.pyramid(frame(2)[0]))
     placed = renewal.c2w.copy()
     placed[:, 3] += shift_m * placed[:, 0]  # its points move with it: frames aligned to it land shifted
-    tracker.set_keyframe(replace(renewal, c2w=placed))
+    levels = tuple(replace(level, intensity=dim * level.intensity) for level in renewal.levels)
+    tracker.set_keyframe(replace(renewal, c2w=placed, levels=levels))
     out = tracker.track(3 * FRAME_US, frame(3)[0])
     assert out.ok and out.keyframe_rejected is rejected, (out.failures, out.realign_failures)
     assert pose_difference(out.c2w, pose(3))[0] < 0.25
@@ -317,6 +319,16 @@ def test_a_new_keyframe_that_misleads_the_first_frame_is_dropped(shift_m, reject
         assert "fall_back" in out.timings_s
     else:
         assert tracker.keyframe.c2w is placed and not out.keyframe_requested
+
+
+def test_a_frame_failing_on_the_new_and_the_replaced_keyframe_keeps_the_new_one():
+    tracker = _tracker(replace(CONFIG, renew_inline=False))
+    assert tracker.track(FRAME_US, frame(1)[0]).ok
+    renewal = ray_source(CONFIG.keyframe)(CAMERA, pose(1), tracker.pyramid(frame(1)[0]))
+    tracker.set_keyframe(renewal)
+    noise = np.random.default_rng(0).random(frame(2)[0].shape).astype(np.float32)
+    out = tracker.track(2 * FRAME_US, noise)
+    assert not out.ok and not out.keyframe_rejected and tracker.keyframe is renewal
 
 
 def test_medoid_is_the_consensus_pose_not_an_outlier():

@@ -43,10 +43,12 @@ prediction, and the track relocked); the carried reference tells which.
 A renewal that misleads: a fresh keyframe can render its part of a blurry map shifted, so that
 every frame aligned to it lands 0.7-1 m from the truth while its residuals are low (demo flight
 s7-5: twice, each time six frames in a row failed the prior gate and the track relocked, while
-the keyframe it replaced, 5 m behind, still tracked to 0.1 m). So when the first frame on a new
-keyframe fails the prior or odometry gates only, its realignment too, it is aligned to the
+the keyframe it replaced, 5 m behind, still tracked to 0.1 m), or so that the fit explains the
+frame by a gain near 0 (``exposure``, in the banked turn of s7-7). So a new keyframe must pass its
+first frame: when that frame fails (its realignment too, if it had one), it is aligned to the
 replaced keyframe from the prediction; if that passes the new keyframe is dropped
-(``TrackResult.keyframe_rejected``) and a renewal is asked for at the frame's pose. If it passes, the tracker
+(``TrackResult.keyframe_rejected``) and a renewal is asked for at the frame's pose. A frame that
+fails on both (garbage, a lost view) keeps the new keyframe. If it passes, the tracker
 rewinds to the reference (:meth:`Tracker.rewind`: the later poses slid), takes the frame's
 pose (``TrackResult.realigned``) and asks for a keyframe there, replacing any pending request
 (asked for at a slid pose). A slide then costs no frame: it used to cost a streak of failed
@@ -340,16 +342,16 @@ class Tracker:
                            {"pyramid": t1 - t0, "align": time.perf_counter() - t1})
         if out.failures and set(out.failures) <= _GEOMETRIC_FAILURES:
             out = self._realign(t_us, pyramid, out)
-            if not out.ok and replaced is not None:
-                out = self._fall_back(t_us, pyramid, prediction, replaced, out)
+        if not out.ok and replaced is not None:
+            out = self._fall_back(t_us, pyramid, prediction, replaced, out)
         return out
 
     def _fall_back(self, t_us: int, pyramid: Pyramid, prediction: Prediction, replaced: tuple[Keyframe, float | None],
                    failed: TrackResult) -> TrackResult:
-        """The first frame on a new keyframe failed the prior or odometry gates only, realigned
-        too: align it to the keyframe that one replaced, from the prediction. If that passes, the
-        new keyframe is dropped and one is asked for at the frame's pose; else ``failed`` (the
-        new keyframe stays)."""
+        """The first frame on a new keyframe failed (after its realignment, if it had one): align
+        it to the keyframe that one replaced, from the prediction. If that passes, the new
+        keyframe is dropped and one is asked for at the frame's pose; else ``failed`` (the new
+        keyframe stays)."""
         t0 = time.perf_counter()
         new = (self.keyframe, self._baseline_rms)
         self.keyframe, self._baseline_rms = replaced
