@@ -38,7 +38,11 @@ the current keyframe (no render: the slide was slow, the keyframe is still in vi
 like a tracked frame, the prediction check against that carried pose. A prior failure alone is
 either a fit that jumped to a wrong minimum or a right fit whose prediction came from poses that
 had slid (in a demo flight, six right frames in a row failed it that way, 1.9 m from a slid
-prediction, and the track relocked); the carried reference tells which.
+prediction, and the track relocked); the carried reference tells which. If the realignment passes, the tracker
+rewinds to the reference (:meth:`Tracker.rewind`: the later poses slid), takes the frame's
+pose (``TrackResult.realigned``) and asks for a keyframe there, replacing any pending request
+(asked for at a slid pose). A slide then costs no frame: it used to cost a streak of failed
+frames and a relocation with a keyframe render on top.
 
 A renewal that misleads: a fresh keyframe can render its part of a blurry map shifted, so that
 every frame aligned to it lands 0.7-1 m from the truth while its residuals are low (demo flight
@@ -48,11 +52,7 @@ frame by a gain near 0 (``exposure``, in the banked turn of s7-7). So a new keyf
 first frame: when that frame fails (its realignment too, if it had one), it is aligned to the
 replaced keyframe from the prediction; if that passes the new keyframe is dropped
 (``TrackResult.keyframe_rejected``) and a renewal is asked for at the frame's pose. A frame that
-fails on both (garbage, a lost view) keeps the new keyframe. If it passes, the tracker
-rewinds to the reference (:meth:`Tracker.rewind`: the later poses slid), takes the frame's
-pose (``TrackResult.realigned``) and asks for a keyframe there, replacing any pending request
-(asked for at a slid pose). A slide then costs no frame: it used to cost a streak of failed
-frames and a relocation with a keyframe render on top.
+fails on both (garbage, a lost view) keeps the new keyframe.
 
 Covariances are the aligner's Gauss-Newton ones times ``covariance_inflation``: pixel errors
 are not independent (a patch shares its render error, neighbouring pixels their blur), so the
