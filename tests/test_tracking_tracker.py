@@ -34,6 +34,16 @@ def _tracker(config: TrackerConfig = CONFIG) -> Tracker:
     return tracker
 
 
+def _tracker_with_autopilot(config: TrackerConfig) -> Tracker:
+    """A tracker started at frame 0 whose motion model has the autopilot's exact samples of frames 0-4."""
+    motion = MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT)
+    for k in range(5):
+        _feed_autopilot(motion, k)
+    tracker = Tracker(CAMERA, ray_source(config.keyframe), config, motion)
+    tracker.start(0, frame(0)[0], pose(0))
+    return tracker
+
+
 def test_tracks_a_fly_by_and_renews_the_keyframe():
     tracker = _tracker(replace(CONFIG, renew_translation_m=1.5))
     first = tracker.track(FRAME_US, frame(1)[0])
@@ -229,11 +239,7 @@ def test_a_frame_failing_the_odometry_alone_is_realigned_from_the_carried_pose(m
 
     config = replace(CONFIG, odometry_window_s=0.2, odometry_gate_m=1.0, odometry_gate_fraction=0.0,
                      gate_translation_m=5.0, renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
-    motion = MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT)
-    for k in range(5):
-        _feed_autopilot(motion, k)
-    tracker = Tracker(CAMERA, ray_source(config.keyframe), config, motion)
-    tracker.start(0, frame(0)[0], pose(0))
+    tracker = _tracker_with_autopilot(config)
     monkeypatch.setattr(module, "align", sliding)
     assert tracker.track(FRAME_US, frame(1)[0]).ok and tracker.track(2 * FRAME_US, frame(2)[0]).ok
     keyframe = tracker.keyframe
@@ -271,11 +277,7 @@ def test_a_right_fit_failing_a_slid_prediction_is_realigned_from_the_carried_ref
 
     config = replace(CONFIG, odometry_window_s=0.3, odometry_gate_m=5.0, gate_translation_m=1.0, height_prior_m=50.0,
                      renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
-    motion = MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT)
-    for k in range(5):
-        _feed_autopilot(motion, k)
-    tracker = Tracker(CAMERA, ray_source(config.keyframe), config, motion)
-    tracker.start(0, frame(0)[0], pose(0))
+    tracker = _tracker_with_autopilot(config)
     monkeypatch.setattr(module, "align", sliding)
     frame_index = [0]
     for k in (1, 2):
@@ -298,12 +300,8 @@ def test_a_new_keyframe_that_misleads_the_first_frame_is_dropped(shift_m, dim, r
     keyframe is dropped and a renewal asked for at frame 3. A right renewal is simply used."""
     config = replace(CONFIG, gate_translation_m=1.0, odometry_window_s=0.3, height_prior_m=50.0, renew_inline=False,
                      renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
-    motion = MotionModel(R_NED_DRB_SOUTH_BACK, MOUNT)
-    for k in range(5):
-        _feed_autopilot(motion, k)
-    source = ray_source(config.keyframe)
-    tracker = Tracker(CAMERA, source, config, motion)
-    first = tracker.start(0, frame(0)[0], pose(0))
+    tracker = _tracker_with_autopilot(config)
+    first, source = tracker.keyframe, tracker.source
     for k in (1, 2):
         assert tracker.track(k * FRAME_US, frame(k)[0]).ok
     renewal = source(CAMERA, pose(2), tracker.pyramid(frame(2)[0]))
