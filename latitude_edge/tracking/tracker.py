@@ -288,7 +288,11 @@ class Tracker:
     def set_keyframe(self, keyframe: Keyframe) -> None:
         """Install a keyframe (e.g. rendered for :attr:`request`); clears the request. The one it
         replaces is kept for the next frame (see the module docstring, "a renewal that misleads")."""
-        self._replaced = None if self.keyframe is None else (self.keyframe, self._baseline_rms)
+        self._install(keyframe, None if self.keyframe is None else (self.keyframe, self._baseline_rms))
+
+    def _install(self, keyframe: Keyframe, replaced: tuple[Keyframe, float | None] | None) -> None:
+        """Install ``keyframe`` with ``replaced`` as the next frame's fall-back (``None``: none)."""
+        self._replaced = replaced
         self.keyframe = keyframe
         self.request = None
         self._baseline_rms = None
@@ -303,8 +307,7 @@ class Tracker:
         self.motion.add_estimate(t_us, pose)
         self._history = deque([(t_us, pose)])
         self.exposure = (float(exposure[0]), float(exposure[1]))
-        self.set_keyframe(self.source(self.camera, pose, pyramid))
-        self._replaced = None  # a previous track's keyframe
+        self._install(self.source(self.camera, pose, pyramid), None)  # no fall-back to a previous track's keyframe
         return self.keyframe
 
     def rewind(self, t_us: int) -> bool:
@@ -316,11 +319,13 @@ class Tracker:
         reference = self._reference(t_us, 0)
         if reference is None:
             return False
-        t_ref, c2w, _ = reference
+        self._rewind_to(reference[0], reference[1])
+        return True
+
+    def _rewind_to(self, t_ref: int, c2w: np.ndarray) -> None:
         self.motion.reset()
         self.motion.add_estimate(t_ref, c2w)
         self._history = deque([(t_ref, c2w)])
-        return True
 
     def predict(self, t_us: int) -> Prediction:
         """The motion model's pose at ``t_us`` (after the last accepted frame; ``ValueError`` otherwise)."""
@@ -377,16 +382,16 @@ class Tracker:
         reference = self._reference(t_us, 0)
         if reference is None:  # a prior failure with no autopilot increments to carry a reference
             return failed
-        carried = reference[2]
+        t_ref, c2w_ref, carried = reference
         prediction = Prediction(t_us, carried, SOURCE_ATTITUDE, SOURCE_POSITION)
         result = self._align(t_us, pyramid, prediction)
         cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
         # Gated before the rewind, so that a failure leaves the state untouched; after it, _accept's
-        # own check compares with the same oldest pose and gives the same verdict.
+        # own check compares with the same reference and gives the same verdict.
         failures = self._gate(result, cov_cam, prediction) + self._odometry_gate(t_us, result.c2w)
         if failures:
             return replace(failed, realign_failures=failures)
-        self.rewind(t_us)
+        self._rewind_to(t_ref, c2w_ref)
         self.request = None
         out = self._accept(t_us, pyramid, prediction, result, 0.0,
                            {**failed.timings_s, "realign": time.perf_counter() - t0}, renew=True)
@@ -399,8 +404,7 @@ class Tracker:
         if not self.active:
             raise RuntimeError("tracker: call start() with a global fix before relocate()")
         t0 = time.perf_counter()
-        self.set_keyframe(keyframe)
-        self._replaced = None  # the track had failed on it
+        self._install(keyframe, None)  # no fall-back to the keyframe the track had failed on
         self._history.clear()  # the relocated pose starts a new odometry window
         gravity = gravity_prior(self.motion, self.config, t_us)
         height = self._height_prior(t_us, prediction)
