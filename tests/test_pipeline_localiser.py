@@ -411,3 +411,39 @@ def test_across_a_reset_of_the_autopilots_estimate_a_relock_coasts_on_constant_v
         assert pose_error(relocked.c2w, PATH[4])[0] < 0.5 and localiser.status()["counters"]["relocked"] == 1
     finally:
         localiser.close()
+
+
+def test_the_trace_records_every_tracked_and_failed_frame_and_what_was_sent(scene, tmp_path):
+    """With ``trace`` and ``smoothing`` on and the autopilot streaming: one JSON line per tracked
+    or failed frame (the global fix is not traced), the sent pose of a smoothed frame is the one
+    returned (the candidate is the frame's own fit), a failed frame sends nothing."""
+    import json
+
+    from latitude_edge.tracking.smoothing import SmoothingConfig
+
+    trace = tmp_path / "trace.jsonl"
+    localiser = build_localiser(scene.config(tmp_path, trace={"path": str(trace)}, smoothing={"time_constant_s": 1.0}))
+    assert localiser.options.smoothing == SmoothingConfig(time_constant_s=1.0)
+    try:
+        ctl = control()
+        _stream_autopilot(localiser, scene, range(6))
+        results = []
+        for label, k, image in [("fix", 0, image_at(PATH[0])), ("t1", 1, image_at(PATH[1])), ("t2", 2, image_at(PATH[2])),
+                                ("garbage", 2.5, garbage_image()), ("t3", 3, image_at(PATH[3]))]:
+            results.append((label, localiser.process(frame(image, k), ctl)))
+            localiser.wait_for_keyframe(60.0)
+    finally:
+        localiser.close()
+    lines = [json.loads(line) for line in trace.read_text().splitlines()]
+    assert [(r["kind"], r["ok"]) for r in lines] == [("track", True), ("track", True), ("track", False), ("track", True)]
+    failed = lines[2]
+    assert failed["sent"] is None and failed["failures"]
+    by_label = dict(results)
+    for line, label in zip([lines[0], lines[1], lines[3]], ("t1", "t2", "t3")):
+        sent = by_label[label].c2w
+        np.testing.assert_allclose(line["sent"]["p"], sent[:, 3], atol=1e-4)
+        assert line["keyframe_age_ms"] >= 0 and line["sources"][0] == "autopilot_local_position"
+        assert 0 < line["rms"] and 0 <= line["inliers"] <= 1 and line["sigma_m"] > 0
+    counters = localiser.status()["counters"]
+    assert counters["smoothed"] >= 1  # t2 (t1 starts the filter; t3 follows a failed frame within max_gap_s)
+    assert lines[1]["sent"]["p"] != lines[1]["candidate"]["p"]

@@ -45,6 +45,12 @@ def _options(scene, **changes):
     ({"tracker": {"renew_inline": True}}, r"\[localiser.options\] tracker.renew_inline: not an option"),
     ({"keyframe_appearance": "best"}, r"\[localiser.options\] keyframe_appearance: expected 'refined' or an embedding row index"),
     ({"keyframe_samples": [1, 2]}, r"\[localiser.options\] keyframe_samples: expected \[\] or \[coarse >= 2, fine >= 0\]"),
+    ({"smoothing": {"time_constant_s": -1.0}}, r"\[localiser.options\] smoothing: smoothing.time_constant_s: expected a non-negative"),
+    ({"smoothing": {"tau": 1.0}}, r"\[localiser.options\] smoothing: unknown key\(s\) \['tau'\]"),
+    ({"trace": "trace.jsonl"}, r"\[localiser.options\] trace: expected a table with path"),
+    ({"trace": {"path": "no/such/dir/trace.jsonl"}}, r"\[localiser.options\] trace.path: .*no/such/dir is not a directory"),
+    ({"trace": {"path": "."}}, r"\[localiser.options\] trace.path: .* is a directory"),
+    ({"trace": {"path": "t.jsonl", "max_mb": 0}}, r"\[localiser.options\] trace.max_mb: expected a positive number of MiB, got 0"),
 ])
 def test_bad_options_name_the_key(scene, tmp_path, changes, message):
     with pytest.raises(ValueError, match=message):
@@ -85,6 +91,9 @@ def test_defaults_and_overrides(scene, tmp_path):
     assert opts.tracker.renew_translation_m == 3.0 and opts.tracker.gain_range == (0.5, 2.0)
     assert opts.tracker.align.iterations == (1, 2, 3) and opts.keyframe_appearance == 2 and opts.keyframe_samples == (8, 0)
     assert opts.tracker.keyframe.precision == "bfloat16"
+    assert opts.smoothing.time_constant_s == 0.0 and opts.trace is None
+    opts = parse_options(_options(scene, smoothing={"time_constant_s": 1.5}, trace={"path": "t.jsonl"}), tmp_path)
+    assert opts.smoothing.time_constant_s == 1.5 and opts.trace == ((tmp_path / "t.jsonl").resolve(), 256.0)
 
 
 def _write_config(directory, options: dict) -> str:

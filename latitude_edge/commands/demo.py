@@ -6,7 +6,8 @@ separate process on the demo assets, connected to the world's own loopback Zenoh
 (multicast scouting off) and sending MAVLink to the emulator (or to ``--mavlink`` with
 ``--autopilot external``). A status line shows state, VPE rate, latency and the current
 error; at the end a table is printed and ``report.json``, ``report.md``, ``path.png``,
-``daemon.log`` and ``daemon.toml`` (the config the daemon ran on) are written to ``--report``.
+``daemon.log``, ``daemon.toml`` (the config the daemon ran on) and ``trace.jsonl`` (its per-frame
+trace, :mod:`latitude_edge.pipeline.trace`) are written to ``--report``.
 
 Demo assets (``--assets``, default ``latitude_edge/assets/demo/``): ``manifest`` (marks a
 complete set and lists every file with its SHA-256, :mod:`latitude_edge.sim.demo_assets`;
@@ -235,8 +236,10 @@ def run(args: argparse.Namespace) -> int:
     report_dir = args.report.resolve()
     report_dir.mkdir(parents=True, exist_ok=True)
     log_path = report_dir / "daemon.log"
+    trace_path = report_dir / "trace.jsonl"
+    trace_path.unlink(missing_ok=True)  # the daemon appends: a previous flight's lines must not mix in
     daemon_cfg = run_config(assets, tomllib.loads((assets / ASSETS_CONFIG).read_text()), report_dir / "daemon.toml",
-                            _launch(trajectory) if args.prior == "launch" else None)
+                            _launch(trajectory) if args.prior == "launch" else None, trace_path)
     print(f"demo: mission {args.mission} ({duration:.0f} s), autopilot {args.autopilot}, assets {assets}, first-fix prior {args.prior}",
           file=sys.stderr)
     if args.camera_render == "prerendered":
@@ -268,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
             code = _stop(proc)
         summary = write_report(record, world.city, report_dir)
     print(table(summary))
-    print(f"demo: report in {report_dir} (report.json, report.md, path.png, daemon.log); daemon exit status {code}", file=sys.stderr)
+    print(f"demo: report in {report_dir} (report.json, report.md, path.png, daemon.log, trace.jsonl); daemon exit status {code}", file=sys.stderr)
     if died:
         print(f"demo: the daemon died during the flight; {log_path}:\n{_log_tail(log_path)}", file=sys.stderr)
         return 1

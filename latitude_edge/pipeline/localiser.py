@@ -52,8 +52,11 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   left to finish: cancelling it showed no gain in the demo flights and leaves no renewal
   finished while realignments come often)
   -> ``FixKind.TRACK`` with the tracker's Hessian covariance and
-  ``residual`` = the alignment's mean squared luma residual; ``prior_c2w`` is ``None``. A
-  failed frame gives ``None``. Keyframe renewal is out of line: the tracker's request is
+  ``residual`` = the alignment's mean squared luma residual; ``prior_c2w`` is ``None``; its
+  position smoothed with the autopilot's increments when ``smoothing`` is on
+  (:mod:`~latitude_edge.tracking.smoothing`: restarted at a relocated or realigned frame and
+  when the track is dropped). A failed frame gives ``None``. Every tracked, caught-up or failed
+  frame is a line of the per-frame trace when ``trace`` is on (:mod:`.trace`). Keyframe renewal is out of line: the tracker's request is
   rendered on the :class:`~.keyframes.KeyframeWorker` thread and installed at the start of a
   later frame. It is rendered at the requesting frame's verified pose, with that frame as the
   guide that picks its pixels: a keyframe rendered ahead, at the motion model's pose one
@@ -96,12 +99,14 @@ from ..maps.tile_pack import TilePackError
 from ..prior import PriorEstimate, prepare_image
 from ..tracking import Keyframe, MotionModel, Pyramid, Tracker, gravity_prior
 from ..tracking.motion_model import SOURCE_HOLD, SOURCE_POSITION, Prediction
-from ..tracking.tracker import pose_difference
+from ..tracking.smoothing import PositionSmoother
+from ..tracking.tracker import TrackResult, pose_difference
 from .autopilot import AutopilotFeed
 from .global_fix import FixRejected, GlobalFix, global_fix
 from .keyframes import TIMING_WINDOW, Cancelled, KeyframeWorker, RenderJob, render_keyframe_polled
 from .map_view import MapView
 from .options import PipelineOptions
+from .trace import FrameTrace
 
 
 #: How long after the last verified pose a relock may start from the constant-velocity
@@ -157,6 +162,10 @@ class PipelineLocaliser:
         self._worker = KeyframeWorker(options.torch_threads)
         self._generation = self._worker.cancel()
         self._tracker: Tracker | None = None
+        self._smoother = PositionSmoother(options.smoothing)
+        self._trace = FrameTrace(*(options.trace or (None, 0.0)), self._events)
+        # Capture times of the frames that asked for the keyframe in use and the one it replaced (the trace's ages).
+        self._keyframe_from_us = self._replaced_from_us = 0
         self._fix: GlobalFix | None = None
         self._fresh_fix = False  # the next frame is the first after a global fix
         self._relocking = False  # the next frame is relocated (a relock: see _can_relock)
@@ -230,8 +239,9 @@ class PipelineLocaliser:
                 "last_failure": self._last_failure, "tiles": self.view.store.stats().to_dict()}
 
     def close(self) -> None:
-        """Stop the keyframe worker."""
+        """Stop the keyframe worker, close the trace."""
         self._worker.close()
+        self._trace.close()
 
     # -- internals ----------------------------------------------------------------------------
 
@@ -255,6 +265,7 @@ class PipelineLocaliser:
                 self._anchor = self._tracker.motion.last
         self._generation = self._worker.cancel()
         self._tracker = None
+        self._smoother.reset()
         self._fix = None
         self._fresh_fix = False
         self._relocking = False
@@ -279,6 +290,7 @@ class PipelineLocaliser:
             return
         if keyframe is not None:
             self._tracker.set_keyframe(keyframe)
+            self._replaced_from_us, self._keyframe_from_us = self._keyframe_from_us, self._renewal_requested_us
             self._count("keyframes_renewed")
             with self._counters_lock:
                 self._renewal_lags_s.append(max(now_us - self._renewal_requested_us, 0) * 1e-6)
@@ -331,6 +343,7 @@ class PipelineLocaliser:
         # The fix's keyframe (rendered at the refined pose) is the track's first: nothing renders here.
         tracker = Tracker(frame.camera, lambda camera, c2w, guide: fix.keyframe, self.options.tracker, self.motion)
         tracker.start(frame.capture_usec, frame.image, fix.c2w, fix.exposure)
+        self._keyframe_from_us = frame.capture_usec
         self._tracker, self._fix, self._fresh_fix = tracker, fix, True
 
     def _carried_anchor(self, t_us: int) -> np.ndarray | None:
@@ -383,14 +396,17 @@ class PipelineLocaliser:
             return None
         t1 = time.perf_counter()
         out = tracker.relocate(frame.capture_usec, pyramid, keyframe, prediction)
+        self._keyframe_from_us = frame.capture_usec
         if not out.ok:
+            self._trace_frame("catch_up", out, None)
             return self._tracking_failed("catch_up", out.failures)
         if out.keyframe_requested:  # always: the keyframe was rendered at the prediction, metres off
             self._submit_renewal()
         self._count("relocked" if self._relocking else "caught_up")
         self._on_verified()
+        self._smoother.reset()  # a relocated pose restarts the filter
         timing = {"keyframe": 1e3 * (t1 - t0), "relocate": 1e3 * out.timings_s["align"], "total": 1e3 * (time.perf_counter() - t0)}
-        return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
+        return LocalisationResult(self._sent(out, "catch_up"), out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
 
     def _on_verified(self) -> None:
         """A frame of the track was verified (tracked, caught up or relocked)."""
@@ -448,9 +464,11 @@ class PipelineLocaliser:
             self._count("realigned")
         if out.keyframe_rejected:
             self._count("keyframes_rejected")
+            self._keyframe_from_us = self._replaced_from_us
         if out.keyframe_requested:
             self._submit_renewal()
         if not out.ok:
+            self._trace_frame("track", out, None)
             moved_m, turned_deg = pose_difference(out.candidate_c2w, out.prediction.c2w)
             realign = f" (realigned from the odometry: {'+'.join(out.realign_failures)})" if out.realign_failures else ""
             kf_m, kf_deg = pose_difference(tracker.keyframe.c2w, out.prediction.c2w)
@@ -459,8 +477,23 @@ class PipelineLocaliser:
                                          f"gain {out.alignment.exposure[0]:.2f}, keyframe {kf_m:.1f} m / {kf_deg:.1f} deg away")
         self._on_verified()
         self._count("tracked")
+        if out.realigned:
+            self._smoother.reset()  # the track rewound past the poses the filter followed
         timing = {**{k: 1e3 * v for k, v in out.timings_s.items()}, "total": 1e3 * (time.perf_counter() - t0)}
-        return LocalisationResult(out.c2w, out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
+        return LocalisationResult(self._sent(out, "track"), out.covariance_map, out.alignment.rms ** 2, FixKind.TRACK, None, timing)
+
+    def _sent(self, out: TrackResult, kind: str) -> np.ndarray:
+        """The pose to send for the verified frame ``out`` (:mod:`~latitude_edge.tracking.smoothing`;
+        counter ``smoothed``; its covariance stays the frame's), traced as ``kind``."""
+        c2w, smoothed = self._smoother.update(out.t_us, out.c2w, self.motion.carry)
+        if smoothed:
+            self._count("smoothed")
+        self._trace_frame(kind, out, c2w)
+        return c2w
+
+    def _trace_frame(self, kind: str, out: TrackResult, sent: np.ndarray | None) -> None:
+        if self._trace.enabled:
+            self._trace.frame(kind, out, sent, self._tracker.keyframe.c2w, out.t_us - self._keyframe_from_us)
 
     def _submit_renewal(self) -> None:
         """Hand the tracker's keyframe request to the worker: rendered at the request's verified

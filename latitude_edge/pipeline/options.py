@@ -28,6 +28,12 @@ Every key, its default and its unit (see also ``deploy/latitude-edge.toml`` and 
   the global fix found, or an integer embedding row.
 - ``keyframe_samples`` (``[]``): ``[coarse, fine]`` samples per keyframe ray; empty = those of
   the refinement. ``keyframe_chunk_rays`` (256): rays per render call between cancellation checks.
+- ``[localiser.options.smoothing]``: :class:`~latitude_edge.tracking.smoothing.SmoothingConfig`,
+  the causal smoothing of the sent positions with the autopilot's increments
+  (``time_constant_s``, 0 = off, the default; ``max_gap_s``, ``max_innovation_m``).
+- ``[localiser.options.trace]`` (absent): ``path``, a file the per-frame trace is appended to
+  (:mod:`.trace`; relative to the config's directory; its directory must exist), and ``max_mb``
+  (256): writing stops there.
 - ``use_autopilot`` (true): feed the autopilot's ATTITUDE / LOCAL_POSITION_NED into the motion model.
 - ``anchor_max_age_s`` (120.0): how long after a track was dropped its last verified pose, carried
   by the autopilot's delta odometry, is the next global fix's start instead of the regressor.
@@ -48,6 +54,7 @@ from typing import Any
 
 from ..refine import PRESETS, RefineConfig, preset
 from ..tracking import AlignConfig, KeyframeConfig, TrackerConfig
+from ..tracking.smoothing import SmoothingConfig
 
 WHERE = "[localiser.options]"
 APPEARANCE_REFINED = "refined"
@@ -75,6 +82,8 @@ class PipelineOptions:
     use_autopilot: bool = True
     anchor_max_age_s: float = 120.0
     launch: tuple[tuple[float, float, float], float] | None = None
+    smoothing: SmoothingConfig = SmoothingConfig()
+    trace: tuple[Path, float] | None = None
 
 
 _SCALARS = {  # key -> (kind, check, expectation)
@@ -91,7 +100,7 @@ _SCALARS = {  # key -> (kind, check, expectation)
 }
 #: Every key of the table (nested tables included by name).
 OPTION_KEYS = {"map", "regressor", "refine_preset", "refine", "tracker", "keyframe_appearance", "keyframe_samples", "launch",
-               *_SCALARS}
+               "smoothing", "trace", *_SCALARS}
 
 
 def _scalar(key: str, value: Any) -> Any:
@@ -119,6 +128,26 @@ def _path(table: dict[str, Any], key: str, base_dir: Path, want_dir: bool) -> Pa
     if not want_dir and not path.is_file():
         raise ValueError(f"{WHERE} {key}: {path} is not a file (expected the regressor's ONNX export)")
     return path
+
+
+def _trace(table: Any, base_dir: Path) -> tuple[Path, float] | None:
+    """``(path, max_mb)`` of the ``trace`` sub-table, or ``None`` without one."""
+    where = f"{WHERE} trace"
+    if table is None:
+        return None
+    if not isinstance(table, dict) or "path" not in table or set(table) - {"path", "max_mb"}:
+        raise ValueError(f"{where}: expected a table with path = \"FILE\" and optionally max_mb, got {table!r}")
+    value, max_mb = table["path"], table.get("max_mb", 256.0)
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{where}.path: expected a path string, got {value!r}")
+    path = (base_dir / value).resolve()
+    if not path.parent.is_dir():
+        raise ValueError(f"{where}.path: {path.parent} is not a directory (the trace file's directory must exist)")
+    if path.is_dir():
+        raise ValueError(f"{where}.path: {path} is a directory (expected a file to append the trace to)")
+    if not (isinstance(max_mb, (int, float)) and not isinstance(max_mb, bool) and math.isfinite(max_mb) and max_mb > 0):
+        raise ValueError(f"{where}.max_mb: expected a positive number of MiB, got {max_mb!r}")
+    return path, float(max_mb)
 
 
 def _override(base: Any, table: Any, where: str, nested: dict[str, Any] | None = None) -> Any:
@@ -211,5 +240,7 @@ def parse_options(table: dict[str, Any], base_dir: Path) -> PipelineOptions:
         keyframe_appearance=_appearance(table.get("keyframe_appearance", APPEARANCE_REFINED)),
         keyframe_samples=_samples(table.get("keyframe_samples", [])),
         launch=_launch(table.get("launch")),
+        smoothing=_override(SmoothingConfig(), table.get("smoothing", {}), f"{WHERE} smoothing"),
+        trace=_trace(table.get("trace"), base_dir),
         **scalars,
     )

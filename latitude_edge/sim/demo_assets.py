@@ -116,10 +116,11 @@ def _toml_lines(table: dict[str, Any], prefix: tuple[str, ...] = ()) -> list[str
 
 
 def run_config(assets: Path, config: dict[str, Any], out: Path,
-               launch: tuple[tuple[float, float, float], float] | None) -> Path:
+               launch: tuple[tuple[float, float, float], float] | None, trace: Path | None = None) -> Path:
     """Write ``out``: the parsed assets config ``config`` with ``[localiser.options]`` ``map`` and
-    ``regressor`` resolved against ``assets`` and, when given, ``launch`` (``(north, east, down)``
-    metres, heading degrees) as ``[localiser.options.launch]``. Returns ``out``."""
+    ``regressor`` resolved against ``assets``, when given, ``launch`` (``(north, east, down)``
+    metres, heading degrees) as ``[localiser.options.launch]`` and ``trace`` as its per-frame
+    trace file. Returns ``out``."""
     table = json.loads(json.dumps(config))  # a deep copy of plain TOML data
     options = table.setdefault("localiser", {}).setdefault("options", {})
     for key in ("map", "regressor"):
@@ -127,6 +128,8 @@ def run_config(assets: Path, config: dict[str, Any], out: Path,
             options[key] = str((assets / options[key]).resolve())
     if launch is not None:
         options["launch"] = {"position_ned_m": [float(x) for x in launch[0]], "yaw_deg": float(launch[1])}
+    if trace is not None:
+        options["trace"] = {"path": str(trace.resolve())}
     out.write_text("# Written by `latitude-edge demo` for one flight (the assets' config, absolute paths).\n"
                    + toml_text(table))
     return out

@@ -143,6 +143,9 @@ def test_ci_flight_with_the_demo_assets(demo_assets: Path, tmp_path: Path) -> No
     assert silent <= MAX_SILENT_FRACTION and longest_s <= MAX_GAP_S, (silent, longest_s)
     assert s["vpe_position_error_m"]["p95"] < TRUTH_TOLERANCE_M and s["vpe_position_error_m"]["mean"] < 2.0
     assert s["vpe_yaw_error_deg"]["p95"] < 5.0
+    # The daemon's per-frame trace: a line for every pose it was handed (and for each failed frame).
+    trace = [json.loads(line) for line in (out / "trace.jsonl").read_text().splitlines()]
+    assert sum(r["ok"] for r in trace) >= s["poses"] and all(r["ok"] == (r["sent"] is not None) for r in trace)
     # The status is read right after the camera stops, while the daemon may still be sending the
     # pose of the frame in hand: the autopilot then counts that one more.
     assert 0 <= s["poses"] - report["daemon_status"]["counters"]["poses_sent"] <= 1
@@ -156,12 +159,13 @@ def test_run_config_makes_paths_absolute_and_adds_the_launch_point(tmp_path: Pat
 
     source = (Path(__file__).resolve().parents[2] / "latitude_edge" / "assets" / "demo" / ASSETS_CONFIG).read_text()
     table = tomllib.loads(source)
-    out = run_config(tmp_path / "assets", table, tmp_path / "daemon.toml", ((-95.0, -100.0, -70.0), 90.0))
+    out = run_config(tmp_path / "assets", table, tmp_path / "daemon.toml", ((-95.0, -100.0, -70.0), 90.0), tmp_path / "trace.jsonl")
     written = tomllib.loads(out.read_text())
     options = written["localiser"]["options"]
     assert options["map"] == str((tmp_path / "assets" / "map").resolve()) and Path(options["regressor"]).is_absolute()
     assert options["launch"] == {"position_ned_m": [-95.0, -100.0, -70.0], "yaw_deg": 90.0}
-    del options["launch"], options["map"], options["regressor"]
+    assert options["trace"] == {"path": str((tmp_path / "trace.jsonl").resolve())}
+    del options["launch"], options["map"], options["regressor"], options["trace"]
     del table["localiser"]["options"]["map"], table["localiser"]["options"]["regressor"]
     assert written == table  # nothing else changed
     config_from_dict(written, str(out))  # a valid daemon config
