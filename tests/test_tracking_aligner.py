@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from latitude_edge.geometry import so3_exp
-from latitude_edge.tracking.aligner import AlignConfig, GravityPrior, HeightPrior, RotationPrior, align
+from latitude_edge.tracking.aligner import AlignConfig, GravityPrior, HeightPrior, HorizontalPrior, RotationPrior, align
 from latitude_edge.tracking.covariance import pose_covariance
 from latitude_edge.tracking.flops import POINT_FLOPS, flops_per_frame, normal_equation_flops
 from latitude_edge.tracking.keyframe import keyframe_from_rgbd
@@ -197,6 +197,26 @@ def test_rotation_prior_holds_the_predicted_heading(keyframe):
     assert angle(loose.c2w[:, :3], truth[:, :3]) < 0.25 and angle(loose.c2w[:, :3], predicted) > 0.3
     with pytest.raises(ValueError, match="c2w_rotation"):
         RotationPrior(np.ones((3, 3)), 0.01)
+
+
+def test_horizontal_prior_holds_the_predicted_position_across_down_only(keyframe):
+    """A tight horizontal prior 0.5 m off across the down axis wins there, and leaves the
+    height to the image; a loose one leaves the image's answer."""
+    truth = pose(1)
+    a, b = HorizontalPrior(DOWN_MAP, truth[:, 3], 1.0).axes()
+    assert abs(a @ DOWN_MAP) < 1e-12 and abs(b @ DOWN_MAP) < 1e-12 and abs(a @ b) < 1e-12
+    target = truth[:, 3] + 0.4 * a - 0.3 * b + 2.0 * DOWN_MAP  # the down part must not count
+    pyramid = Pyramid.build(frame(1)[0], LEVELS)
+    tight = align(keyframe, pyramid, CAMERA, pose(0), config=ALIGN, horizontal=HorizontalPrior(DOWN_MAP, target, 0.001, 9.0))
+    loose = align(keyframe, pyramid, CAMERA, pose(0), config=ALIGN, horizontal=HorizontalPrior(DOWN_MAP, target, 50.0, 9.0))
+    across = lambda c2w: np.array([a @ c2w[:, 3], b @ c2w[:, 3]])  # noqa: E731
+    np.testing.assert_allclose(across(tight.c2w), [a @ target, b @ target], atol=0.05)
+    assert abs(float(DOWN_MAP @ (tight.c2w[:, 3] - truth[:, 3]))) < 0.3
+    assert pose_difference(loose.c2w, truth)[0] < 0.25
+    with pytest.raises(ValueError, match="position_m"):
+        HorizontalPrior(DOWN_MAP, np.array([np.nan, 0.0, 0.0]), 0.1)
+    with pytest.raises(ValueError, match="sigma_m"):
+        HorizontalPrior(DOWN_MAP, np.zeros(3), -1.0)
 
 
 def test_height_prior_holds_the_predicted_height(keyframe):

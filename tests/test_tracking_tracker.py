@@ -338,3 +338,51 @@ def test_medoid_is_the_consensus_pose_not_an_outlier():
     assert medoid(poses[:1]) == 0
     with pytest.raises(ValueError, match="at least one pose"):
         medoid([])
+
+
+@pytest.mark.parametrize("sigma_m", [0.0, 0.2])
+def test_a_fit_that_jumps_to_a_better_wrong_minimum_gets_a_bounded_alignment(monkeypatch, sigma_m):
+    """Every free fit of frames 1-4 lands 1.5 m sideways of the truth (a wrong minimum of a
+    blurry map), its realignment too; the prediction from the autopilot's increments is right.
+    Off (sigma 0) the frames fail the prior check; on, each is aligned again with the
+    prediction's horizontal position as a prior and accepted as ``bounded`` near the truth, with
+    a keyframe asked for, two in a row at most (``max_bounded_frames``): the third fails."""
+    import latitude_edge.tracking.tracker as module
+
+    real_align = module.align
+
+    def jumping(*args, **kwargs):
+        result = real_align(*args, **kwargs)
+        if (args[9] if len(args) > 9 else kwargs.get("horizontal")) is not None:
+            return result
+        c2w = result.c2w.copy()
+        c2w[:, 3] += 1.5 * c2w[:, 0]
+        return replace(result, c2w=c2w)
+
+    config = replace(CONFIG, bounded_sigma_m=sigma_m, max_bounded_frames=2, gate_translation_m=0.75, renew_inline=False,
+                     renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
+    tracker = _tracker_with_autopilot(config)
+    monkeypatch.setattr(module, "align", jumping)
+    outs = [tracker.track(k * FRAME_US, frame(k)[0]) for k in (1, 2, 3)]
+    if sigma_m == 0:
+        assert all(not o.ok and "prior" in o.failures and not o.bounded for o in outs)
+        return
+    for k, out in zip((1, 2), outs[:2]):
+        assert out.ok and out.bounded and not out.realigned, (out.failures, out.realign_failures)
+        assert pose_difference(out.c2w, pose(k))[0] < 0.25
+    assert outs[0].keyframe_requested  # the keyframe offered the wrong minimum
+    assert not outs[2].ok and "prior" in outs[2].failures  # the streak is over
+    tracker.request = None
+    monkeypatch.setattr(module, "align", real_align)
+    free = tracker.track(4 * FRAME_US, frame(4)[0])
+    assert free.ok and not free.bounded  # a free fit ends the streak...
+    monkeypatch.setattr(module, "align", jumping)
+    _feed_autopilot(tracker.motion, 5)
+    assert tracker.track(5 * FRAME_US, frame(5)[0]).bounded  # ... and bounded frames may come again
+
+
+def test_bounded_alignment_settings_are_checked():
+    with pytest.raises(ValueError, match="tracker.bounded_sigma_m"):
+        TrackerConfig(bounded_sigma_m=-0.1)
+    with pytest.raises(ValueError, match="tracker.max_bounded_frames"):
+        TrackerConfig(max_bounded_frames=-1)

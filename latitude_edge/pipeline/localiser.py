@@ -50,14 +50,15 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   the current keyframe (a frame realigned from the odometry, ``TrackResult.realigned``, is
   counted as ``realigned``; its renewal replaces a queued one, while a render under way is
   left to finish: cancelling it showed no gain in the demo flights and leaves no renewal
-  finished while realignments come often)
+  finished while realignments come often; a bounded alignment, ``TrackResult.bounded``, as
+  ``bounded``)
   -> ``FixKind.TRACK`` with the tracker's Hessian covariance and
   ``residual`` = the alignment's mean squared luma residual; ``prior_c2w`` is ``None``; its
   position smoothed with the autopilot's increments when ``smoothing`` is on
   (:mod:`~latitude_edge.tracking.smoothing`: restarted at a relocated or realigned frame and
   when the track is dropped). A failed frame gives ``None``. Every tracked, caught-up or failed
-  frame is a line of the per-frame trace when ``trace`` is on (:mod:`.trace`). Keyframe renewal is out of line: the tracker's request is
-  rendered on the :class:`~.keyframes.KeyframeWorker` thread and installed at the start of a
+  frame is a line of the per-frame trace when ``trace`` is on (:mod:`.trace`). Keyframe
+  renewal is out of line: the tracker's request is rendered on the :class:`~.keyframes.KeyframeWorker` thread and installed at the start of a
   later frame. It is rendered at the requesting frame's verified pose, with that frame as the
   guide that picks its pixels: a keyframe rendered ahead, at the motion model's pose one
   renewal lag later, has its pixels picked on a view they are no longer in, and in an offline
@@ -462,6 +463,8 @@ class PipelineLocaliser:
         out = tracker.track(frame.capture_usec, frame.image)
         if out.realigned:
             self._count("realigned")
+        if out.bounded:
+            self._count("bounded")
         if out.keyframe_rejected:
             self._count("keyframes_rejected")
             self._keyframe_from_us = self._replaced_from_us

@@ -8,7 +8,7 @@ behind in). Off unless ``[localiser.options.trace]`` names a ``path``; the file 
 and writing stops (with a warning event) once it reaches ``max_mb``.
 
 Each line is an object: ``t_us`` (capture time), ``kind`` (``track`` or ``catch_up``), ``ok``,
-``failures`` / ``realign_failures`` (gate names), ``realigned``, ``keyframe_rejected``,
+``failures`` / ``realign_failures`` (gate names), ``realigned``, ``keyframe_rejected``, ``bounded``,
 ``sent`` / ``candidate`` / ``prediction`` / ``keyframe`` poses (metric DRB c2w as
 ``{"p": [x, y, z] metres, "q": [qw, qx, qy, qz]}``; ``sent`` is the pose handed to the daemon,
 which may still refuse it, ``null`` for a failed frame; ``candidate`` the aligner's),
@@ -71,7 +71,7 @@ class FrameTrace:
         record: dict[str, Any] = {
             "t_us": int(out.t_us), "kind": kind, "ok": out.ok, "failures": list(out.failures),
             "realign_failures": list(out.realign_failures), "realigned": out.realigned,
-            "keyframe_rejected": out.keyframe_rejected, "sent": pose_json(sent), "candidate": pose_json(out.candidate_c2w),
+            "keyframe_rejected": out.keyframe_rejected, "bounded": out.bounded, "sent": pose_json(sent), "candidate": pose_json(out.candidate_c2w),
             "prediction": pose_json(out.prediction.c2w), "sources": [out.prediction.translation, out.prediction.rotation],
             "keyframe": pose_json(keyframe_c2w), "keyframe_age_ms": round(keyframe_age_us * 1e-3, 1),
             "rms": round(float(a.rms), 5), "inliers": round(float(a.inlier_fraction), 4),

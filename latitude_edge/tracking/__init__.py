@@ -10,7 +10,7 @@
 - :mod:`.flops`: a FLOP estimate of one tracked frame.
 """
 
-from .aligner import AlignConfig, AlignResult, GravityPrior, HeightPrior, RotationPrior, align
+from .aligner import AlignConfig, AlignResult, GravityPrior, HeightPrior, HorizontalPrior, RotationPrior, align
 from .covariance import camera_to_map, mavlink_covariance, pose_covariance, upper_triangle
 from .flops import flops_per_frame
 from .keyframe import Keyframe, KeyframeConfig, keyframe_from_rgbd, keyframe_from_samples, keyframe_pixels, render_keyframe
@@ -19,7 +19,7 @@ from .pyramid import Pyramid
 from .tracker import KeyframeRequest, Tracker, TrackerConfig, TrackResult, gravity_prior
 
 __all__ = [
-    "AlignConfig", "AlignResult", "GravityPrior", "HeightPrior", "RotationPrior", "align",
+    "AlignConfig", "AlignResult", "GravityPrior", "HeightPrior", "HorizontalPrior", "RotationPrior", "align",
     "camera_to_map", "mavlink_covariance", "pose_covariance", "upper_triangle",
     "flops_per_frame",
     "Keyframe", "KeyframeConfig", "keyframe_from_rgbd", "keyframe_from_samples", "keyframe_pixels", "render_keyframe",

@@ -49,6 +49,12 @@ barometer / rangefinder aided): ``r_h = d . p - h_pred`` (``p`` the camera centr
 ``(R^T d)^T`` on ``v``, weighed as the gravity prior (its ``sigma_m`` in metres). A nadir view
 sees height only through image scale, which a blurry render constrains least: without it the
 fit slid metres along the optical axis within a second in the simulated flights.
+
+Horizontal prior (optional, :class:`HorizontalPrior`): a predicted camera centre across the map's
+down axis, ``r_i = b_i . p - b_i . p_pred`` for two unit axes ``b_i`` orthogonal to it, Jacobian
+``(R^T b_i)^T`` on ``v``, weighed as the gravity prior. It bounds the fit near a trusted
+prediction (the tracker's bounded alignment): a blurry map can offer a better-fitting minimum
+a metre or two away.
 """
 
 from __future__ import annotations
@@ -189,6 +195,34 @@ class HeightPrior:
 
 
 @dataclass(frozen=True)
+class HorizontalPrior:
+    """A predicted camera centre ``position_m`` (3,) metric DRB, of which only the components
+    across ``down_map`` (the map's unit down axis) count, each of standard deviation ``sigma_m``,
+    weighed with ``residual_inflation`` as :class:`GravityPrior`."""
+
+    down_map: np.ndarray
+    position_m: np.ndarray
+    sigma_m: float
+    residual_inflation: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_unit_vectors(self, ("down_map",), "horizontal prior")
+        p = np.asarray(self.position_m, dtype=np.float64)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            raise ValueError(f"horizontal prior position_m: expected a finite 3-vector of metres, got {self.position_m!r}")
+        object.__setattr__(self, "position_m", p)
+        _check_prior_weights(self, "horizontal prior", "sigma_m")
+
+    def axes(self) -> np.ndarray:
+        """(2, 3) unit axes orthogonal to ``down_map`` and to each other."""
+        d = self.down_map
+        helper = np.eye(3)[int(np.argmin(np.abs(d)))]
+        b1 = np.cross(d, helper)
+        b1 /= np.linalg.norm(b1)
+        return np.stack([b1, np.cross(d, b1)])
+
+
+@dataclass(frozen=True)
 class AlignResult:
     """Outcome of :func:`align` (statistics of the finest level at the final estimate).
 
@@ -231,12 +265,14 @@ class _Problem:
 
     def __init__(self, ref: KeyframeLevel, frame: PyramidLevel, level: int, camera: PinholeCamera,
                  config: AlignConfig, t_wk: np.ndarray, gravity: GravityPrior | None = None,
-                 rotation: RotationPrior | None = None, height: HeightPrior | None = None) -> None:
+                 rotation: RotationPrior | None = None, height: HeightPrior | None = None,
+                 horizontal: HorizontalPrior | None = None) -> None:
         self.ref, self.frame, self.camera, self.config = ref, frame, camera, config
-        self.t_wk, self.gravity, self.rotation, self.height = t_wk, gravity, rotation, height
+        self.t_wk, self.gravity, self.rotation, self.height, self.horizontal = t_wk, gravity, rotation, height, horizontal
         self.prior_weight = 0.0
         self.rotation_weight = 0.0
         self.height_weight = 0.0
+        self.horizontal_weight = 0.0
         self.scale = float(1 << level)
         self.columns = config.columns(level)
         depth = -ref.points[:, 2]
@@ -287,13 +323,18 @@ class _Problem:
             self.rotation_weight = self.rotation.residual_inflation * variance / self.rotation.sigma_rad ** 2
         if self.height is not None:
             self.height_weight = self.height.residual_inflation * variance / self.height.sigma_m ** 2
+        if self.horizontal is not None:
+            self.horizontal_weight = self.horizontal.residual_inflation * variance / self.horizontal.sigma_m ** 2
         self._add_priors(lin, t_ck)
 
     def _add_priors(self, lin: _Linearisation, t_ck: np.ndarray) -> None:
         if self.prior_weight > 0:
             self._add_gravity(lin, t_ck)
         if self.height_weight > 0:
-            self._add_height(lin, t_ck)
+            self._add_axis(lin, t_ck, self.height.down_map, self.height.height_m, self.height_weight)
+        if self.horizontal_weight > 0:
+            for axis in self.horizontal.axes():
+                self._add_axis(lin, t_ck, axis, float(axis @ self.horizontal.position_m), self.horizontal_weight)
         if self.rotation_weight > 0:
             r_wc = self.t_wk[:3, :3] @ t_ck[:3, :3].T
             e = cv2.Rodrigues(self.rotation.c2w_rotation.T @ r_wc)[0].ravel()  # log(R_pred^T R), camera axes
@@ -302,22 +343,21 @@ class _Problem:
             lin.hessian[3:6, 3:6] += lam * np.eye(3)
             lin.gradient[3:6] += lam * e
 
-    def _down_camera(self, t_ck: np.ndarray, down_map: np.ndarray) -> np.ndarray:
-        """``R^T d``: the map's axis ``down_map`` in the current camera frame."""
-        return t_ck[:3, :3] @ (self.t_wk[:3, :3].T @ down_map)
+    def _camera_axis(self, t_ck: np.ndarray, axis_map: np.ndarray) -> np.ndarray:
+        """``R^T d``: the map-frame axis ``axis_map`` in the current camera frame."""
+        return t_ck[:3, :3] @ (self.t_wk[:3, :3].T @ axis_map)
 
-    def _add_height(self, lin: _Linearisation, t_ck: np.ndarray) -> None:
-        prior = self.height
+    def _add_axis(self, lin: _Linearisation, t_ck: np.ndarray, axis: np.ndarray, target_m: float, lam: float) -> None:
+        """A prior ``axis . p = target_m`` on the camera centre ``p`` (map frame) of weight ``lam``."""
         centre = self.t_wk[:3, :3] @ (-t_ck[:3, :3].T @ t_ck[:3, 3]) + self.t_wk[:3, 3]
-        r = float(prior.down_map @ centre) - prior.height_m
-        a = self._down_camera(t_ck, prior.down_map)  # d r / d v (right perturbation: p <- p + R v)
-        lam = self.height_weight
+        r = float(axis @ centre) - target_m
+        a = self._camera_axis(t_ck, axis)  # d r / d v (right perturbation: p <- p + R v)
         lin.cost += 0.5 * lam * r * r
         lin.hessian[:3, :3] += lam * np.outer(a, a)
         lin.gradient[:3] += lam * a * r
 
     def _add_gravity(self, lin: _Linearisation, t_ck: np.ndarray) -> None:
-        a = self._down_camera(t_ck, self.gravity.down_map)
+        a = self._camera_axis(t_ck, self.gravity.down_map)
         r = a - self.gravity.down_camera
         j = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])  # [a]_x
         lam = self.prior_weight
@@ -355,11 +395,11 @@ def _apply(t_ck: np.ndarray, exposure: np.ndarray, d: np.ndarray) -> tuple[np.nd
 def align(keyframe: Keyframe, frame: Pyramid, camera: PinholeCamera, c2w_init: np.ndarray,
           exposure_init: tuple[float, float] = (1.0, 0.0), config: AlignConfig = AlignConfig(),
           gravity: GravityPrior | None = None, rotation: RotationPrior | None = None,
-          height: HeightPrior | None = None) -> AlignResult:
+          height: HeightPrior | None = None, horizontal: HorizontalPrior | None = None) -> AlignResult:
     """Align ``frame`` (the pyramid of the observed, undistorted image of ``camera``) to
     ``keyframe`` starting from ``c2w_init`` (3, 4) metric DRB and ``exposure_init`` ``(a, b)``,
-    with the autopilot's ``gravity`` as a tilt prior, a predicted ``rotation`` and ``height``
-    as priors when given (see the module docstring).
+    with the autopilot's ``gravity`` as a tilt prior, a predicted ``rotation``, ``height`` and
+    ``horizontal`` position as priors when given (see the module docstring).
 
     The pyramid needs at least as many levels as the keyframe, and ``config.iterations`` one
     entry per keyframe level. Never raises on bad image content: look at the result's
@@ -379,7 +419,8 @@ def align(keyframe: Keyframe, frame: Pyramid, camera: PinholeCamera, c2w_init: n
     iterations = [0] * n_levels
     converged = False
     for level in reversed(range(n_levels)):  # ends on level 0: ``lin`` is the finest level's
-        problem = _Problem(keyframe.levels[level], frame.levels[level], level, camera, config, t_wk, gravity, rotation, height)
+        problem = _Problem(keyframe.levels[level], frame.levels[level], level, camera, config, t_wk, gravity, rotation, height,
+                           horizontal)
         lin = problem.linearise(t_ck, exposure)
         converged = False
         if lin.valid.sum() < config.min_points:

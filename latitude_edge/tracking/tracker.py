@@ -44,6 +44,16 @@ pose (``TrackResult.realigned``) and asks for a keyframe there, replacing any pe
 (asked for at a slid pose). A slide then costs no frame: it used to cost a streak of failed
 frames and a relocation with a keyframe render on top.
 
+Bounded alignment (``bounded_sigma_m`` > 0): a blurry map can offer a minimum a metre or two
+from a right prediction that fits the frame *better* (demo flight s8-smooth3: from a prediction
+0.31 m off the truth the fit jumped 1.64 m, RMS 0.121 against the track's 0.155, and its
+realignment from the odometry landed there too: three failed frames, a 292 ms gap). A frame
+whose fit failed the prediction check (and its realignment, if any) is aligned once more from
+the prediction with the prediction's horizontal position as a prior of ``bounded_sigma_m``
+(:class:`~.aligner.HorizontalPrior`) and gated like a tracked frame (``TrackResult.bounded``;
+a keyframe is asked for at its pose). At most ``max_bounded_frames`` in a row: the prediction
+carries the track across a few ambiguous frames, it never replaces the images for longer.
+
 A renewal that misleads: a fresh keyframe can render its part of a blurry map shifted, so that
 every frame aligned to it lands 0.7-1 m from the truth while its residuals are low (demo flight
 s7-5: twice, each time six frames in a row failed the prior gate and the track relocked, while
@@ -110,7 +120,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..camera import PinholeCamera
-from .aligner import AlignConfig, AlignResult, GravityPrior, HeightPrior, RotationPrior, align
+from .aligner import AlignConfig, AlignResult, GravityPrior, HeightPrior, HorizontalPrior, RotationPrior, align
 from .covariance import camera_to_map, condition_number, marginal_information, pose_covariance, standard_deviations
 from .keyframe import Keyframe, KeyframeConfig
 from .motion_model import SOURCE_ATTITUDE, SOURCE_POSITION, MotionModel, Prediction
@@ -158,6 +168,8 @@ class TrackerConfig:
     odometry_gate_fraction: float = 0.05
     odometry_gate_deg: float = 2.0
     relocate_spacing_m: float = 1.5
+    bounded_sigma_m: float = 0.0
+    max_bounded_frames: int = 3
     renew_inline: bool = True
 
     def __post_init__(self) -> None:
@@ -175,8 +187,12 @@ class TrackerConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0 <= v <= 1):
                 raise ValueError(f"tracker.{name}: expected a fraction in [0, 1], got {v!r}")
-        if isinstance(self.min_points, bool) or not isinstance(self.min_points, int) or self.min_points < 1:
-            raise ValueError(f"tracker.min_points: expected a positive integer, got {self.min_points!r}")
+        for name, low in (("min_points", 1), ("max_bounded_frames", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ValueError(f"tracker.{name}: expected an integer >= {low}, got {v!r}")
+        if isinstance(self.bounded_sigma_m, bool) or not (isinstance(self.bounded_sigma_m, (int, float)) and self.bounded_sigma_m >= 0):
+            raise ValueError(f"tracker.bounded_sigma_m: expected a non-negative number (0: off), got {self.bounded_sigma_m!r}")
         if isinstance(self.relocate_radius_m, bool) or not (isinstance(self.relocate_radius_m, (int, float)) and self.relocate_radius_m >= 0):
             raise ValueError(f"tracker.relocate_radius_m: expected a non-negative number, got {self.relocate_radius_m!r}")
         lo, hi = self.gain_range
@@ -198,7 +214,8 @@ class TrackResult:
     is the realignment's from the carried odometry (see the module docstring);
     ``realign_failures``: the gates a realignment failed on (empty when none was tried or it passed);
     ``keyframe_rejected``: the keyframe installed for this frame was dropped, the pose is the
-    one aligned to the keyframe it had replaced (see the module docstring).
+    one aligned to the keyframe it had replaced; ``bounded``: the pose is the bounded
+    alignment's (see the module docstring).
     """
 
     t_us: int
@@ -216,6 +233,7 @@ class TrackResult:
     realigned: bool = False
     realign_failures: tuple[str, ...] = ()
     keyframe_rejected: bool = False
+    bounded: bool = False
 
 
 @dataclass(frozen=True)
@@ -272,6 +290,7 @@ class Tracker:
         self._baseline_rms: float | None = None
         self._replaced: tuple[Keyframe, float | None] | None = None  # the keyframe the last install replaced, for one frame
         self._history: deque[tuple[int, np.ndarray]] = deque()  # accepted (t_us, c2w) of the odometry window
+        self._bounded_streak = 0  # bounded frames accepted since the last free one
 
     @property
     def active(self) -> bool:
@@ -306,6 +325,7 @@ class Tracker:
         self.motion.reset()
         self.motion.add_estimate(t_us, pose)
         self._history = deque([(t_us, pose)])
+        self._bounded_streak = 0
         self.exposure = (float(exposure[0]), float(exposure[1]))
         self._install(self.source(self.camera, pose, pyramid), None)  # no fall-back to a previous track's keyframe
         return self.keyframe
@@ -347,9 +367,31 @@ class Tracker:
                            {"pyramid": t1 - t0, "align": time.perf_counter() - t1})
         if out.failures and set(out.failures) <= _GEOMETRIC_FAILURES:
             out = self._realign(t_us, pyramid, out)
+        if not out.ok and "prior" in out.failures and set(out.failures) <= _GEOMETRIC_FAILURES:
+            out = self._bounded(t_us, pyramid, prediction, out)
         if not out.ok and replaced is not None:
             out = self._fall_back(t_us, pyramid, prediction, replaced, out)
+        if out.ok:
+            self._bounded_streak = self._bounded_streak + 1 if out.bounded else 0
         return out
+
+    def _bounded(self, t_us: int, pyramid: Pyramid, prediction: Prediction, failed: TrackResult) -> TrackResult:
+        """The bounded alignment of a frame whose fit jumped from the prediction (and whose
+        realignment, if any, failed too): aligned again from the prediction with its horizontal
+        position as a prior of ``bounded_sigma_m`` and gated like a tracked frame; at most
+        ``max_bounded_frames`` in a row. ``failed`` when off, over the streak or failing."""
+        cfg = self.config
+        if cfg.bounded_sigma_m <= 0 or self._bounded_streak >= cfg.max_bounded_frames:
+            return failed
+        t0 = time.perf_counter()
+        horizontal = HorizontalPrior(self.motion.r_ned_drb[2], prediction.c2w[:, 3], cfg.bounded_sigma_m, cfg.covariance_inflation)
+        result = self._align(t_us, pyramid, prediction, horizontal)
+        cov_cam = cfg.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
+        if self._gate(result, cov_cam, prediction) + self._odometry_gate(t_us, result.c2w):
+            return failed  # gated before _accept so that a failure leaves the state untouched
+        out = self._accept(t_us, pyramid, prediction, result, 0.0, {**failed.timings_s, "bounded": time.perf_counter() - t0},
+                           renew=True)  # the keyframe offered a wrong minimum: renew it
+        return replace(out, bounded=True, realign_failures=failed.realign_failures)
 
     def _fall_back(self, t_us: int, pyramid: Pyramid, prediction: Prediction, replaced: tuple[Keyframe, float | None],
                    failed: TrackResult) -> TrackResult:
@@ -367,13 +409,13 @@ class Tracker:
             return failed
         return replace(out, keyframe_rejected=True)
 
-    def _align(self, t_us: int, pyramid: Pyramid, prediction: Prediction) -> AlignResult:
-        """Align the frame to the keyframe from ``prediction`` with the tracking priors."""
+    def _align(self, t_us: int, pyramid: Pyramid, prediction: Prediction, horizontal: HorizontalPrior | None = None) -> AlignResult:
+        """Align the frame to the keyframe from ``prediction`` with the tracking priors (and ``horizontal``)."""
         cfg = self.config
         rotation = (RotationPrior(prediction.c2w[:, :3], np.radians(cfg.rotation_prior_deg), cfg.covariance_inflation)
                     if prediction.rotation == SOURCE_ATTITUDE else None)
         return align(self.keyframe, pyramid, self.camera, prediction.c2w, self.exposure, cfg.align,
-                     gravity_prior(self.motion, cfg, t_us), rotation, self._height_prior(t_us, prediction))
+                     gravity_prior(self.motion, cfg, t_us), rotation, self._height_prior(t_us, prediction), horizontal)
 
     def _realign(self, t_us: int, pyramid: Pyramid, failed: TrackResult) -> TrackResult:
         """The realignment of a frame that failed the prior or odometry gates only (see the
