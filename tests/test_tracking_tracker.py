@@ -361,8 +361,10 @@ def test_a_fit_that_jumps_to_a_better_wrong_minimum_gets_a_bounded_alignment(mon
 
     config = replace(CONFIG, bounded_sigma_m=sigma_m, max_bounded_frames=2, gate_translation_m=0.75, renew_inline=False,
                      renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
+    held = _tracker(config)  # no autopilot: the prediction is a held pose, never a bound
     tracker = _tracker_with_autopilot(config)
     monkeypatch.setattr(module, "align", jumping)
+    assert not held.track(FRAME_US, frame(1)[0]).ok
     outs = [tracker.track(k * FRAME_US, frame(k)[0]) for k in (1, 2, 3)]
     if sigma_m == 0:
         assert all(not o.ok and "prior" in o.failures and not o.bounded for o in outs)

@@ -50,7 +50,8 @@ from a right prediction that fits the frame *better* (demo flight s8-smooth3: fr
 realignment from the odometry landed there too: three failed frames, a 292 ms gap). A frame
 whose fit failed the prediction check (and its realignment, if any) is aligned once more from
 the prediction with the prediction's horizontal position as a prior of ``bounded_sigma_m``
-(:class:`~.aligner.HorizontalPrior`) and gated like a tracked frame (``TrackResult.bounded``;
+(:class:`~.aligner.HorizontalPrior`; only when that position was carried by the autopilot's
+increments) and gated like a tracked frame (``TrackResult.bounded``;
 a keyframe is asked for at its pose). At most ``max_bounded_frames`` in a row: the prediction
 carries the track across a few ambiguous frames, it never replaces the images for longer.
 
@@ -379,9 +380,11 @@ class Tracker:
         """The bounded alignment of a frame whose fit jumped from the prediction (and whose
         realignment, if any, failed too): aligned again from the prediction with its horizontal
         position as a prior of ``bounded_sigma_m`` and gated like a tracked frame; at most
-        ``max_bounded_frames`` in a row. ``failed`` when off, over the streak or failing."""
+        ``max_bounded_frames`` in a row, and only when the prediction's position is the
+        autopilot's increments. ``failed`` otherwise or when it fails."""
         cfg = self.config
-        if cfg.bounded_sigma_m <= 0 or self._bounded_streak >= cfg.max_bounded_frames:
+        if (cfg.bounded_sigma_m <= 0 or self._bounded_streak >= cfg.max_bounded_frames
+                or prediction.translation != SOURCE_POSITION):  # only a prediction carried by the autopilot's increments
             return failed
         t0 = time.perf_counter()
         horizontal = HorizontalPrior(self.motion.r_ned_drb[2], prediction.c2w[:, 3], cfg.bounded_sigma_m, cfg.covariance_inflation)
