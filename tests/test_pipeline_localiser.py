@@ -447,3 +447,20 @@ def test_the_trace_records_every_tracked_and_failed_frame_and_what_was_sent(scen
     counters = localiser.status()["counters"]
     assert counters["smoothed"] >= 1  # t2 (t1 starts the filter; t3 follows a failed frame within max_gap_s)
     assert lines[1]["sent"]["p"] != lines[1]["candidate"]["p"]
+
+
+def test_a_render_budget_shrinks_the_keyframes_when_renders_are_slow(scene):
+    """A 1 ms budget no render meets: after the first renders the keyframes get the floor's
+    patches (and still track); without a budget the configured count stays."""
+    for budget_ms, expected in ((0.0, 96), (1.0, 24)):  # the scene's tracker.keyframe.patches is 96
+        localiser = build_localiser(scene.config(keyframe_render_budget_ms=budget_ms, keyframe_min_patches=24))
+        try:
+            ctl = control()
+            for k in range(5):
+                result = localiser.process(frame(image_at(PATH[k]), k), ctl)
+                assert result is not None, localiser.status()["last_failure"]
+                localiser.wait_for_keyframe(60.0)
+            status = localiser.status()
+            assert status["keyframes"]["patches"] == expected and status["counters"]["keyframes_renewed"] >= 1
+        finally:
+            localiser.close()

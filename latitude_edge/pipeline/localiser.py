@@ -86,6 +86,7 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -107,6 +108,7 @@ from .global_fix import FixRejected, GlobalFix, global_fix
 from .keyframes import TIMING_WINDOW, Cancelled, KeyframeWorker, RenderJob, render_keyframe_polled
 from .map_view import MapView
 from .options import PipelineOptions
+from .render_budget import RenderBudget
 from .trace import FrameTrace
 
 
@@ -164,6 +166,8 @@ class PipelineLocaliser:
         self._generation = self._worker.cancel()
         self._tracker: Tracker | None = None
         self._smoother = PositionSmoother(options.smoothing)
+        self._budget = RenderBudget(options.keyframe_render_budget_ms, options.tracker.keyframe.patches,
+                                    min(options.keyframe_min_patches, options.tracker.keyframe.patches))
         self._trace = FrameTrace(*(options.trace or (None, 0.0)), self._events)
         # Capture times of the frames that asked for the keyframe in use and the one it replaced (the trace's ages).
         self._keyframe_from_us = self._replaced_from_us = 0
@@ -229,12 +233,12 @@ class PipelineLocaliser:
         frame processed (``last_frame_usec``), ``keyframes`` (over the last renewals: the
         ``renewal_lag_ms`` from the requesting frame's capture to the frame that installed the
         keyframe, and the worker's ``render_ms`` wall clock and ``render_cpu_ms`` thread CPU, each
-        ``{n, mean, p95, max}``), ``counters``, ``last_failure`` and the tile cache (``tiles``)."""
+        ``{n, mean, p95, max}``; ``patches``: the next render's, :mod:`.render_budget`), ``counters``, ``last_failure`` and the tile cache (``tiles``)."""
         timings = self._worker.timings()
         with self._counters_lock:
             lags = list(self._renewal_lags_s)
         keyframes = {"renewal_lag_ms": _summary_ms(lags), "render_ms": _summary_ms([t[0] for t in timings]),
-                     "render_cpu_ms": _summary_ms([t[1] for t in timings])}
+                     "render_cpu_ms": _summary_ms([t[1] for t in timings]), "patches": self._budget.patches()}
         return {"tracking": self.tracking, "failures": self._failures, "last_frame_usec": self._last_usec,
                 "keyframes": keyframes, "counters": self._counters_copy(),
                 "last_failure": self._last_failure, "tiles": self.view.store.stats().to_dict()}
@@ -509,14 +513,18 @@ class PipelineLocaliser:
     def _render(self, camera: PinholeCamera, c2w: np.ndarray, guide: Pyramid, appearance: int | torch.Tensor,
                 poll: Callable[[], None]) -> Keyframe:
         """A keyframe at ``c2w``: tiles around it (the renewal distance as margin), then a polled
-        render with ``appearance`` (the track's), pixels chosen on ``guide``."""
+        render with ``appearance`` (the track's), pixels chosen on ``guide``, as many patches as
+        the render budget allows (:mod:`.render_budget`)."""
         options = self.options
         tiles = self.view.tiles_near(camera, c2w, options.tracker.renew_translation_m)
         if not tiles:
             raise TilePackError(f"no tile of the map near the keyframe position {np.round(c2w[:, 3], 1).tolist()} m (DRB)")
         _, renderer = self.view.renderers(tiles)
-        return render_keyframe_polled(renderer, camera, c2w, guide, appearance, options.tracker.keyframe,
-                                      options.keyframe_chunk_rays, poll)
+        config = replace(options.tracker.keyframe, patches=self._budget.patches())
+        t0 = time.perf_counter()
+        keyframe = render_keyframe_polled(renderer, camera, c2w, guide, appearance, config, options.keyframe_chunk_rays, poll)
+        self._budget.record(keyframe.rays // config.patch_size ** 2, time.perf_counter() - t0)
+        return keyframe
 
     def _render_job(self, camera: PinholeCamera, c2w: np.ndarray, guide: Pyramid) -> RenderJob:
         """The worker's job for a keyframe at ``c2w`` (:meth:`_render` on the worker thread)."""

@@ -26,6 +26,9 @@ Every key, its default and its unit (see also ``deploy/latitude-edge.toml`` and 
   dropped; 0 drops it at once. A relock needs a verified pose and the odometry.
 - ``keyframe_appearance`` (``"refined"``): the appearance keyframes are rendered with, the one
   the global fix found, or an integer embedding row.
+- ``keyframe_render_budget_ms`` (0: off): each keyframe render gets as many patches as fit this
+  wall-clock budget at the recent cost per patch (:mod:`.render_budget`), at least
+  ``keyframe_min_patches`` (16) and at most ``tracker.keyframe.patches``.
 - ``keyframe_samples`` (``[]``): ``[coarse, fine]`` samples per keyframe ray; empty = those of
   the refinement. ``keyframe_chunk_rays`` (256): rays per render call between cancellation checks.
 - ``[localiser.options.smoothing]``: :class:`~latitude_edge.tracking.smoothing.SmoothingConfig`,
@@ -79,6 +82,8 @@ class PipelineOptions:
     keyframe_appearance: str | int = APPEARANCE_REFINED
     keyframe_samples: tuple[int, int] | None = None
     keyframe_chunk_rays: int = 256
+    keyframe_render_budget_ms: float = 0.0
+    keyframe_min_patches: int = 16
     use_autopilot: bool = True
     anchor_max_age_s: float = 120.0
     launch: tuple[tuple[float, float, float], float] | None = None
@@ -95,6 +100,8 @@ _SCALARS = {  # key -> (kind, check, expectation)
     "failures_before_relocalise": (int, lambda v: v >= 1, "an integer >= 1"),
     "relock_attempts": (int, lambda v: v >= 0, "an integer >= 0"),
     "keyframe_chunk_rays": (int, lambda v: v >= 1, "an integer >= 1"),
+    "keyframe_render_budget_ms": (float, lambda v: math.isfinite(v) and v >= 0, "a non-negative number of ms (0: off)"),
+    "keyframe_min_patches": (int, lambda v: v >= 1, "an integer >= 1"),
     "use_autopilot": (bool, lambda v: True, "true or false"),
     "anchor_max_age_s": (float, lambda v: math.isfinite(v) and v >= 0, "a non-negative number of seconds"),
 }
