@@ -442,7 +442,7 @@ def test_the_trace_records_every_tracked_and_failed_frame_and_what_was_sent(scen
     for line, label in zip([lines[0], lines[1], lines[3]], ("t1", "t2", "t3")):
         sent = by_label[label].c2w
         np.testing.assert_allclose(line["sent"]["p"], sent[:, 3], atol=1e-4)
-        assert line["keyframe_age_ms"] >= 0 and line["sources"][0] == "autopilot_local_position"
+        assert line["keyframe_age_ms"] >= 0 and line["sources"][0] == "autopilot_local_position" and line["keyframe_rays"] > 0
         assert 0 < line["rms"] and 0 <= line["inliers"] <= 1 and line["sigma_m"] > 0
     counters = localiser.status()["counters"]
     assert counters["smoothed"] >= 1  # t2 (t1 starts the filter; t3 follows a failed frame within max_gap_s)

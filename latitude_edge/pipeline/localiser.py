@@ -500,7 +500,7 @@ class PipelineLocaliser:
 
     def _trace_frame(self, kind: str, out: TrackResult, sent: np.ndarray | None) -> None:
         if self._trace.enabled:
-            self._trace.frame(kind, out, sent, self._tracker.keyframe.c2w, out.t_us - self._keyframe_from_us)
+            self._trace.frame(kind, out, sent, self._tracker.keyframe, out.t_us - self._keyframe_from_us)
 
     def _submit_renewal(self) -> None:
         """Hand the tracker's keyframe request to the worker: rendered at the request's verified

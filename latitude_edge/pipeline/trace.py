@@ -12,10 +12,11 @@ Each line is an object: ``t_us`` (capture time), ``kind`` (``track`` or ``catch_
 ``sent`` / ``candidate`` / ``prediction`` / ``keyframe`` poses (metric DRB c2w as
 ``{"p": [x, y, z] metres, "q": [qw, qx, qy, qz]}``; ``sent`` is the pose handed to the daemon,
 which may still refuse it, ``null`` for a failed frame; ``candidate`` the aligner's),
-``sources`` (the prediction's translation and rotation sources), ``keyframe_age_ms`` (capture
-time since the frame that asked for the keyframe in use), ``rms``, ``inliers``, ``valid``,
-``gain``, ``bias``, ``sigma_m`` / ``sigma_deg`` (largest standard deviation of position /
-rotation), ``iterations`` (per level, finest first) and ``timings_ms``.
+``sources`` (the prediction's translation and rotation sources), ``keyframe_rays`` and
+``keyframe_age_ms`` (capture time since the frame that asked for the keyframe in use),
+``rms``, ``inliers``, ``valid``, ``gain``, ``bias``, ``sigma_m`` / ``sigma_deg`` (largest
+standard deviation of position / rotation), ``iterations`` (per level, finest first) and
+``timings_ms``.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import torch
 
 from ..daemon.eventlog import EventLog
 from ..geometry.rotations import matrix_to_quat
+from ..tracking import Keyframe
 from ..tracking.covariance import standard_deviations
 from ..tracking.tracker import TrackResult
 
@@ -61,7 +63,7 @@ class FrameTrace:
     def enabled(self) -> bool:
         return self._file is not None
 
-    def frame(self, kind: str, out: TrackResult, sent: np.ndarray | None, keyframe_c2w: np.ndarray,
+    def frame(self, kind: str, out: TrackResult, sent: np.ndarray | None, keyframe: Keyframe,
               keyframe_age_us: int) -> None:
         """One line for the frame ``out`` (see the module docstring)."""
         if self._file is None:
@@ -73,7 +75,8 @@ class FrameTrace:
             "realign_failures": list(out.realign_failures), "realigned": out.realigned,
             "keyframe_rejected": out.keyframe_rejected, "bounded": out.bounded, "sent": pose_json(sent), "candidate": pose_json(out.candidate_c2w),
             "prediction": pose_json(out.prediction.c2w), "sources": [out.prediction.translation, out.prediction.rotation],
-            "keyframe": pose_json(keyframe_c2w), "keyframe_age_ms": round(keyframe_age_us * 1e-3, 1),
+            "keyframe": pose_json(keyframe.c2w), "keyframe_rays": int(keyframe.rays),
+            "keyframe_age_ms": round(keyframe_age_us * 1e-3, 1),
             "rms": round(float(a.rms), 5), "inliers": round(float(a.inlier_fraction), 4),
             "valid": round(float(a.valid_fraction), 4), "gain": round(float(a.exposure[0]), 4),
             "bias": round(float(a.exposure[1]), 4), "sigma_m": sigma_m, "sigma_deg": sigma_deg,
