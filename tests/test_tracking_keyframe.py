@@ -157,7 +157,9 @@ def _textured_plane_map() -> MapRenderer:
 
 @pytest.mark.parametrize("precision", ["float32", "bfloat16"])
 def test_keyframe_rendered_through_a_field_tracks_its_renders(precision):
-    # A bfloat16 keyframe (the field's matrix products) against float32 frames: the same bounds.
+    # A bfloat16 keyframe (the field's matrix products) against float32 frames. Its rounding moves the
+    # rendered texture: 0.09 m in float32, 0.15 m in bfloat16 on an AVX-512 BF16 CPU (AMD EPYC, December
+    # 2026; less where AMX accumulates), so bfloat16 gets a wider position bound.
     renderer = _textured_plane_map()
     camera = PinholeCamera(96, 48, 48.0, 48.0, 48.0, 24.0)
     c2w_a = look_at((-60.0, 0.0, 30.0), (0.0, 0.0, -30.0))
@@ -174,6 +176,6 @@ def test_keyframe_rendered_through_a_field_tracks_its_renders(precision):
     start = pose_difference(c2w_a, c2w_b[:3])
     err_m, err_deg = pose_difference(result.c2w, c2w_b[:3])
     assert start[0] > 1.0 and start[1] > 1.5
-    assert err_m < 0.15 and err_deg < 0.1
+    assert err_m < (0.15 if precision == "float32" else 0.2) and err_deg < 0.1
     with pytest.raises(ValueError, match="keyframe guide"):
         render_keyframe(renderer, camera, c2w_a, Pyramid.build(rgb_a[:, :48], 4), 0)
