@@ -58,12 +58,12 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   (:mod:`~latitude_edge.tracking.smoothing`: restarted at a relocated or realigned frame and
   when the track is dropped). A failed frame gives ``None``. Every tracked, caught-up or failed
   frame is a line of the per-frame trace when ``trace`` is on (:mod:`.trace`). Keyframe
-  renewal is out of line: the tracker's request is rendered on the :class:`~.keyframes.KeyframeWorker` thread and installed at the start of a
-  later frame. It is rendered at the requesting frame's verified pose, with that frame as the
-  guide that picks its pixels: a keyframe rendered ahead, at the motion model's pose one
-  renewal lag later, has its pixels picked on a view they are no longer in, and in an offline
-  replay of the demo video with a 1 s lag it tracked at 0.34 m mean against 0.13 m for the
-  requesting pose (0.12 m with no lag).
+  renewal is out of line: the tracker's request is rendered on the
+  :class:`~.keyframes.KeyframeWorker` thread and installed at the start of a later frame. It is
+  rendered at the requesting frame's verified pose, with that frame as the guide that picks its
+  pixels: a keyframe rendered ahead, at the motion model's pose one renewal lag later, has its
+  pixels picked on a view they are no longer in, and in an offline replay of the demo video with
+  a 1 s lag it tracked at 0.34 m mean against 0.13 m for the requesting pose (0.12 m with no lag).
 
 The daemon decides resets: a GLOBAL result is a re-acquisition, whether the daemon is
 ACQUIRING again or still TRACKING (its ``lost_after`` above ``failures_before_relocalise``); it
@@ -233,7 +233,8 @@ class PipelineLocaliser:
         frame processed (``last_frame_usec``), ``keyframes`` (over the last renewals: the
         ``renewal_lag_ms`` from the requesting frame's capture to the frame that installed the
         keyframe, and the worker's ``render_ms`` wall clock and ``render_cpu_ms`` thread CPU, each
-        ``{n, mean, p95, max}``; ``patches``: the next render's, :mod:`.render_budget`), ``counters``, ``last_failure`` and the tile cache (``tiles``)."""
+        ``{n, mean, p95, max}``; ``patches``: the next render's, :mod:`.render_budget`),
+        ``counters``, ``last_failure`` and the tile cache (``tiles``)."""
         timings = self._worker.timings()
         with self._counters_lock:
             lags = list(self._renewal_lags_s)

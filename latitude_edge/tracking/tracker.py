@@ -51,8 +51,8 @@ realignment from the odometry landed there too: three failed frames, a 292 ms ga
 whose fit failed the prediction check (and its realignment, if any) is aligned once more from
 the prediction with the prediction's horizontal position as a prior of ``bounded_sigma_m``
 (:class:`~.aligner.HorizontalPrior`; only when that position was carried by the autopilot's
-increments) and gated like a tracked frame (``TrackResult.bounded``;
-a keyframe is asked for at its pose). At most ``max_bounded_frames`` in a row: the prediction
+increments) and gated like a tracked frame (``TrackResult.bounded``; a keyframe is asked for
+at its pose). At most ``max_bounded_frames`` in a row: the prediction
 carries the track across a few ambiguous frames, it never replaces the images for longer.
 
 A renewal that misleads: a fresh keyframe can render its part of a blurry map shifted, so that
@@ -389,8 +389,7 @@ class Tracker:
         t0 = time.perf_counter()
         horizontal = HorizontalPrior(self.motion.r_ned_drb[2], prediction.c2w[:, 3], cfg.bounded_sigma_m, cfg.covariance_inflation)
         result = self._align(t_us, pyramid, prediction, horizontal)
-        cov_cam = cfg.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
-        if self._gate(result, cov_cam, prediction) + self._odometry_gate(t_us, result.c2w):
+        if self._verdict(t_us, result, prediction):
             return failed  # gated before _accept so that a failure leaves the state untouched
         out = self._accept(t_us, pyramid, prediction, result, 0.0, {**failed.timings_s, "bounded": time.perf_counter() - t0},
                            renew=True)  # the keyframe offered a wrong minimum: renew it
@@ -430,10 +429,9 @@ class Tracker:
         t_ref, c2w_ref, carried = reference
         prediction = Prediction(t_us, carried, SOURCE_ATTITUDE, SOURCE_POSITION)
         result = self._align(t_us, pyramid, prediction)
-        cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
         # Gated before the rewind, so that a failure leaves the state untouched; after it, _accept's
         # own check compares with the same reference and gives the same verdict.
-        failures = self._gate(result, cov_cam, prediction) + self._odometry_gate(t_us, result.c2w)
+        failures = self._verdict(t_us, result, prediction)
         if failures:
             return replace(failed, realign_failures=failures)
         self._rewind_to(t_ref, c2w_ref)
@@ -513,6 +511,11 @@ class Tracker:
                     requested = True
         return TrackResult(t_us, not failures, failures, None if failures else result.c2w, result.c2w, prediction,
                            cov_cam, cov_map, result, renewed, requested, {**timings, "keyframe": time.perf_counter() - t1})
+
+    def _verdict(self, t_us: int, result: AlignResult, prediction: Prediction) -> tuple[str, ...]:
+        """The gates ``result`` would fail as the frame at ``t_us`` (:meth:`_accept`'s, without taking it)."""
+        cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
+        return self._gate(result, cov_cam, prediction) + self._odometry_gate(t_us, result.c2w)
 
     def _gate(self, result: AlignResult, cov_cam: np.ndarray, prediction: Prediction, search_m: float = 0.0) -> tuple[str, ...]:
         cfg = self.config
