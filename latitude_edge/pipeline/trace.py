@@ -56,7 +56,8 @@ class FrameTrace:
         self._file: TextIO | None = None
         self._bytes = 0
         if path is not None:
-            self._file = path.open("a", encoding="utf-8")
+            # Line-buffered: the lines before a crash or a kill are the ones a trace is read for.
+            self._file = path.open("a", encoding="utf-8", buffering=1)
             self._bytes = path.stat().st_size
 
     @property

@@ -102,8 +102,12 @@ def test_demo_plumbing_with_a_localiser_that_never_fixes(tmp_path: Path) -> None
 
 #: The CI flight: the first 140 s of the demo mission (the ci mission's minute is shorter than a
 #: global fix on two shared cores), on the demo assets as they are, the camera rendered live (the
-#: demo's default pre-render of 140 s of views alone takes about two of the test's three minutes).
-CI_FLIGHT = ("--mission", "demo", "--duration", "140", "--camera-render", "live")
+#: demo's default pre-render of 140 s of views alone takes about two of the test's three minutes),
+#: at 10 Hz and half scale. At 15 Hz the live budget chose 0.35 scale on an AMD EPYC development
+#: machine (30 ms a frame), and on frames that blurry the global fix from the launch point failed
+#: every try for 140 s (session 7's code too: no pose in the flight, 2 of 3 runs on 19 December
+#: 2026); at 10 Hz and 0.5 (72 ms a frame) the first fix came at 39 s and 1009 poses followed.
+CI_FLIGHT = ("--mission", "demo", "--duration", "140", "--camera-render", "live", "--camera-rate", "10", "--render-scale", "0.5")
 #: Rule 9 (a gap > 200 ms): on two cores shared with the simulator's camera renderer the camera
 #: skips ticks (29 % of them in a run beside another job) and the daemon drops frames
 #: (latest-frame intake); a failed frame is not sent (rule 18). So short gaps occur (relocks cost
