@@ -39,7 +39,7 @@ _MIB = 1024 * 1024
 
 
 def pose_json(c2w: np.ndarray | None) -> dict[str, list[float]] | None:
-    """``{"p": [x, y, z], "q": [qw, qx, qy, qz]}`` of a metric DRB c2w (3, 4), rounded (mm, 1e-6)."""
+    """``{"p": [x, y, z], "q": [qw, qx, qy, qz]}`` of a metric DRB c2w (3, 4), rounded (0.1 mm, 1e-6)."""
     if c2w is None:
         return None
     c2w = np.asarray(c2w, dtype=np.float64)

@@ -6,8 +6,9 @@ autopilot's increments over a second or two (its velocity, dominated by the flow
 better than that, so the sent position is a complementary filter of the two: the previous
 smoothed position carried to the frame by the increments (:meth:`MotionModel.carry`), moved
 towards the frame's position by ``1 - exp(-dt / time_constant_s)``. It adds no latency (the
-frame's own time), and on the demo flight's recorded stream it took the mean position error
-from 0.20 to 0.16 m (time constant 1-2 s, the emulator's estimates as the increments).
+frame's own time). On a demo flight's trace (s8-smooth2, re-smoothed offline) the fits' 0.216 m
+mean error became 0.193 m at 1.0 s, 0.200 m at 1.5 s and 0.241 m at 3 s: the increments carry
+2-4 cm of white noise a frame, so over longer spans their drift wins.
 
 What it never does: smooth across a gap (``max_gap_s``, a failed frame or a relock), without the
 increments (the frame's position is sent as it is), or pull a position further than
