@@ -13,7 +13,7 @@ import pytest
 from latitude_edge.tracking import KeyframeConfig, MotionModel, Pyramid, render_keyframe
 from latitude_edge.tracking.motion_model import SOURCE_ATTITUDE, SOURCE_POSITION
 from latitude_edge.pipeline.autopilot import AutopilotFeed, BootClock
-from latitude_edge.pipeline.keyframes import Cancelled, KeyframeWorker, render_keyframe_polled
+from latitude_edge.pipeline.keyframes import Cancelled, KeyframeWorker, field_pixels, render_keyframe_polled
 from test_pipeline_scene import CAMERA, PATH, image_at, one_torch_thread  # noqa: F401
 from test_refine_scene import build_renderer
 
@@ -25,7 +25,8 @@ def test_polled_render_is_the_keyframe_render_in_chunks():
     config = KeyframeConfig(levels=3, patches=20)
     guide = Pyramid.build(image_at(PATH[0]), 3)
     calls = []
-    polled = render_keyframe_polled(renderer, CAMERA, PATH[0], guide, 1, config, 64, lambda: calls.append(1))
+    pixels = field_pixels(renderer, CAMERA, PATH[0], 1, config.precision)
+    polled = render_keyframe_polled(pixels, CAMERA, PATH[0], guide, config, 64, lambda: calls.append(1))
     whole = render_keyframe(renderer, CAMERA, PATH[0], guide, 1, config)
     assert polled.rays == whole.rays == 20 * 16 and len(calls) == 5  # ceil(320 / 64)
     for a, b in zip(polled.levels, whole.levels):
@@ -38,7 +39,7 @@ def test_polled_render_is_the_keyframe_render_in_chunks():
             raise Cancelled
 
     with pytest.raises(Cancelled):
-        render_keyframe_polled(renderer, CAMERA, PATH[0], guide, 1, config, 64, stop_before_the_third_chunk)
+        render_keyframe_polled(pixels, CAMERA, PATH[0], guide, config, 64, stop_before_the_third_chunk)
     assert len(calls) == 8
 
 

@@ -340,6 +340,26 @@ def test_medoid_is_the_consensus_pose_not_an_outlier():
         medoid([])
 
 
+def _sideways(c2w: np.ndarray, metres: float) -> np.ndarray:
+    """``c2w`` moved ``metres`` along its camera x axis."""
+    moved = c2w.copy()
+    moved[:, 3] += metres * moved[:, 0]
+    return moved
+
+
+def _free_fits(real_align, change):
+    """``align`` with ``change(result, c2w)`` applied to the fits without a horizontal prior (the
+    free ones; the bounded alignment's pass through)."""
+
+    def patched(*args, **kwargs):
+        result = real_align(*args, **kwargs)
+        if (args[9] if len(args) > 9 else kwargs.get("horizontal")) is not None:
+            return result
+        return change(result, result.c2w)
+
+    return patched
+
+
 @pytest.mark.parametrize("sigma_m", [0.0, 0.2])
 def test_a_fit_that_jumps_to_a_better_wrong_minimum_gets_a_bounded_alignment(monkeypatch, sigma_m):
     """Every free fit of frames 1-4 lands 1.5 m sideways of the truth (a wrong minimum of a
@@ -350,14 +370,7 @@ def test_a_fit_that_jumps_to_a_better_wrong_minimum_gets_a_bounded_alignment(mon
     import latitude_edge.tracking.tracker as module
 
     real_align = module.align
-
-    def jumping(*args, **kwargs):
-        result = real_align(*args, **kwargs)
-        if (args[9] if len(args) > 9 else kwargs.get("horizontal")) is not None:
-            return result
-        c2w = result.c2w.copy()
-        c2w[:, 3] += 1.5 * c2w[:, 0]
-        return replace(result, c2w=c2w)
+    jumping = _free_fits(real_align, lambda result, c2w: replace(result, c2w=_sideways(c2w, 1.5)))
 
     config = replace(CONFIG, bounded_sigma_m=sigma_m, max_bounded_frames=2, gate_translation_m=0.75, renew_inline=False,
                      renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
@@ -381,6 +394,30 @@ def test_a_fit_that_jumps_to_a_better_wrong_minimum_gets_a_bounded_alignment(mon
     monkeypatch.setattr(module, "align", jumping)
     _feed_autopilot(tracker.motion, 5)
     assert tracker.track(5 * FRAME_US, frame(5)[0]).bounded  # ... and bounded frames may come again
+
+
+@pytest.mark.parametrize("jump", [True, False])
+def test_a_jump_with_a_collapsed_gain_gets_a_bounded_alignment_a_low_gain_alone_does_not(monkeypatch, jump):
+    """The free fit of frame 1 explains the frame by a gain of 0.1 (below the gate's 0.33), and
+    (``jump``) lands 1.5 m sideways of the truth. A jump with a collapsed gain is a wrong minimum:
+    the bounded alignment from the prediction takes it on and is accepted near the truth; the
+    result says what the first fit failed. A low gain without a jump is not the bounded
+    alignment's: the frame fails on exposure."""
+    import latitude_edge.tracking.tracker as module
+
+    collapsing = _free_fits(module.align, lambda result, c2w: replace(
+        result, c2w=_sideways(c2w, 1.5 if jump else 0.0), exposure=(0.1, result.exposure[1])))
+
+    config = replace(CONFIG, bounded_sigma_m=0.2, gate_translation_m=0.75, renew_inline=False,
+                     renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
+    tracker = _tracker_with_autopilot(config)
+    monkeypatch.setattr(module, "align", collapsing)
+    out = tracker.track(FRAME_US, frame(1)[0])
+    if not jump:
+        assert not out.ok and out.failures == ("exposure",) and not out.bounded
+        return
+    assert set(out.first_failures) == {"exposure", "prior"}
+    assert out.ok and out.bounded and pose_difference(out.c2w, pose(1))[0] < 0.25, (out.failures, out.realign_failures)
 
 
 def test_bounded_alignment_settings_are_checked():

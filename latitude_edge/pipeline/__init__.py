@@ -7,6 +7,7 @@
 - :mod:`.map_view`: tiles around a camera (footprint + margin, memory budget) and renderers.
 - :mod:`.global_fix`: prior pose -> TDLF refinement -> keyframe -> polished pose + covariance.
 - :mod:`.keyframes`: interruptible keyframe rendering and the keyframe-renewal worker thread.
+- :mod:`.render_process`: the child process that renders keyframe rays (no interpreter lock shared with tracking).
 - :mod:`.autopilot`: ATTITUDE / LOCAL_POSITION_NED hand-over to the motion model.
 - :mod:`.localiser`: :class:`PipelineLocaliser` (acquire, track, relocalise).
 - :mod:`.factory`: :func:`build_localiser`.

@@ -35,7 +35,7 @@ from ..refine import RefineResult, refine_pose
 from ..tracking import AlignResult, GravityPrior, Keyframe, Pyramid, align, camera_to_map, pose_covariance
 from ..tracking.covariance import standard_deviations
 from ..tracking.tracker import pose_difference
-from .keyframes import render_keyframe_polled
+from .keyframes import field_pixels, render_keyframe_polled
 from .map_view import MapView
 from .options import APPEARANCE_REFINED, PipelineOptions
 
@@ -123,7 +123,8 @@ def global_fix(image: np.ndarray, camera: PinholeCamera, prior_c2w: np.ndarray, 
                   else int(options.keyframe_appearance))
     tracker = options.tracker
     guide = Pyramid.build(image, tracker.keyframe.levels, "frame")
-    keyframe = render_keyframe_polled(keyframe_renderer, camera, refined.c2w, guide, appearance, tracker.keyframe,
+    pixels = field_pixels(keyframe_renderer, camera, refined.c2w, appearance, tracker.keyframe.precision)
+    keyframe = render_keyframe_polled(pixels, camera, refined.c2w, guide, tracker.keyframe,
                                       options.keyframe_chunk_rays, poll)
     t3 = time.perf_counter()
     alignment = align(keyframe, guide, camera, refined.c2w, (1.0, 0.0), tracker.align, gravity())

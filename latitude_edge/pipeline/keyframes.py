@@ -29,25 +29,43 @@ class Cancelled(Exception):
     """Raised by a ``poll`` callback to abort a render or a refinement."""
 
 
-@torch.no_grad()
-def render_keyframe_polled(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, guide: Pyramid,
-                           appearance: int | torch.Tensor, config: KeyframeConfig, chunk_rays: int,
-                           poll: Callable[[], None]) -> Keyframe:
-    """The keyframe of :func:`latitude_edge.tracking.render_keyframe` (pixels chosen on ``guide``,
-    the pyramid of the frame at ``c2w``), rendered ``chunk_rays`` rays per call at
-    ``config.precision`` with ``poll()`` before each call."""
-    uv = torch.from_numpy(keyframe_pixels(guide, config))
+#: ``pixels(uv) -> (rgb, depth_m)``: colours (N, 3) and depths (N,) float64 at level-0 pixels ``uv``
+#: (N, 2) of one camera at one pose: :func:`field_pixels` here, or a render process
+#: (:class:`~latitude_edge.pipeline.render_process.RenderProcess`).
+PixelRenderer = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def field_pixels(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, appearance: int | torch.Tensor,
+                 precision: str) -> PixelRenderer:
+    """Pixels of ``camera`` at metric DRB ``c2w`` (3, 4) rendered in this process through
+    ``renderer`` with ``appearance``, the field's matrix products at ``precision``."""
     pose = torch.as_tensor(np.asarray(c2w, dtype=np.float64))
+
+    @torch.no_grad()
+    def render(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        with field_precision(precision):
+            rgb, depth = renderer.render_pixels(camera, pose, torch.as_tensor(np.asarray(uv, dtype=np.float64)), appearance)
+        return rgb.double().numpy(), depth.double().numpy()
+
+    return render
+
+
+def render_keyframe_polled(pixels: PixelRenderer, camera: PinholeCamera, c2w: np.ndarray, guide: Pyramid,
+                           config: KeyframeConfig, chunk_rays: int, poll: Callable[[], None]) -> Keyframe:
+    """The keyframe of :func:`latitude_edge.tracking.render_keyframe` at metric DRB ``c2w``
+    (pixels chosen on ``guide``, the pyramid of the frame there), rendered by ``pixels`` (of
+    ``camera`` at ``c2w``, at ``config.precision``) ``chunk_rays`` rays per call with ``poll()``
+    before each call."""
+    uv = keyframe_pixels(guide, config)
     rgb, depth = [], []
     for start in range(0, uv.shape[0], chunk_rays):
         poll()
-        with field_precision(config.precision):
-            c, d = renderer.render_pixels(camera, pose, uv[start:start + chunk_rays], appearance)
-        rgb.append(c.double())
-        depth.append(d.double())
+        c, d = pixels(uv[start:start + chunk_rays])
+        rgb.append(c)
+        depth.append(d)
     if not rgb:
         raise ValueError("keyframe: the guide image has no textured patch to render")
-    return keyframe_from_samples(camera, c2w, uv.numpy(), torch.cat(rgb).numpy(), torch.cat(depth).numpy(), config)
+    return keyframe_from_samples(camera, c2w, uv, np.concatenate(rgb), np.concatenate(depth), config)
 
 
 #: ``job(poll) -> Keyframe``: a render the worker runs, calling ``poll()`` between chunks.
@@ -61,12 +79,15 @@ class KeyframeWorker:
     """One background thread rendering one keyframe at a time (see the module docstring).
 
     ``torch_threads``: torch intra-op threads set on the worker thread. The wall-clock and
-    thread CPU seconds of the last :data:`TIMING_WINDOW` finished renders are kept
-    (:meth:`timings`): their ratio shows how much the other threads and processes delayed them.
+    CPU seconds of the last :data:`TIMING_WINDOW` finished renders are kept (:meth:`timings`):
+    their ratio shows how much the other threads and processes delayed them. ``cpu_clock`` is
+    read on the worker thread around each job (default: the thread's CPU time; a job that
+    renders in another process adds that process's).
     """
 
-    def __init__(self, torch_threads: int = 1) -> None:
+    def __init__(self, torch_threads: int = 1, cpu_clock: Callable[[], float] = time.thread_time) -> None:
         self._torch_threads = torch_threads
+        self._cpu_clock = cpu_clock
         self._timings: collections.deque[tuple[float, float]] = collections.deque(maxlen=TIMING_WINDOW)
         self._cv = threading.Condition()
         self._job: tuple[int, RenderJob] | None = None
@@ -138,7 +159,7 @@ class KeyframeWorker:
                 self._job = None
                 self._busy = True
             keyframe, error = None, None
-            wall, cpu = time.perf_counter(), time.thread_time()
+            wall, cpu = time.perf_counter(), self._cpu_clock()
             try:
                 keyframe = job(lambda: self._poll(generation))
             except Cancelled:
@@ -147,7 +168,7 @@ class KeyframeWorker:
                 error = e
             with self._cv:
                 if keyframe is not None:
-                    self._timings.append((time.perf_counter() - wall, time.thread_time() - cpu))
+                    self._timings.append((time.perf_counter() - wall, self._cpu_clock() - cpu))
                 self._busy = False
                 if generation == self._generation and (keyframe is not None or error is not None):
                     self._done = (generation, keyframe, error)

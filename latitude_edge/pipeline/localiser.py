@@ -58,8 +58,8 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   (:mod:`~latitude_edge.tracking.smoothing`: restarted at a relocated or realigned frame and
   when the track is dropped). A failed frame gives ``None``. Every tracked, caught-up or failed
   frame is a line of the per-frame trace when ``trace`` is on (:mod:`.trace`). Keyframe
-  renewal is out of line: the tracker's request is rendered on the
-  :class:`~.keyframes.KeyframeWorker` thread and installed at the start of a later frame. It is
+  renewal is out of line: the tracker's request is rendered for the
+  :class:`~.keyframes.KeyframeWorker` thread (by the render process) and installed at the start of a later frame. It is
   rendered at the requesting frame's verified pose, with that frame as the guide that picks its
   pixels: a keyframe rendered ahead, at the motion model's pose one renewal lag later, has its
   pixels picked on a view they are no longer in, and in an offline replay of the demo video with
@@ -76,11 +76,14 @@ the last one processed gives ``None`` (a pose is never made for an old frame, no
 a new stamp). Thread budget: torch and onnxruntime one intra-op thread each (``torch_threads``,
 ``prior_threads``); the prior and the refinement run one after the other on the daemon thread
 (while no track exists the worker is idle), and while tracking the daemon thread runs the numpy
-aligner and the worker thread renders keyframes with torch.
+aligner and the worker thread has keyframes rendered with torch, by the child render process
+(:mod:`.render_process`, ``keyframe_render_process``: on the thread itself a render held the
+interpreter lock between its torch calls and doubled the alignment's time) or on the thread.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -105,10 +108,11 @@ from ..tracking.smoothing import PositionSmoother
 from ..tracking.tracker import TrackResult, pose_difference
 from .autopilot import AutopilotFeed
 from .global_fix import FixRejected, GlobalFix, global_fix
-from .keyframes import TIMING_WINDOW, Cancelled, KeyframeWorker, RenderJob, render_keyframe_polled
+from .keyframes import TIMING_WINDOW, Cancelled, KeyframeWorker, RenderJob, field_pixels, render_keyframe_polled
 from .map_view import MapView
 from .options import PipelineOptions
 from .render_budget import RenderBudget
+from .render_process import RenderProcess, RenderServerSettings
 from .trace import FrameTrace
 
 
@@ -162,7 +166,14 @@ class PipelineLocaliser:
         self._fixed = False  # a global fix was made (the autopilot has our poses since)
         self._events = events or EventLog()
         self._feed = AutopilotFeed()
-        self._worker = KeyframeWorker(options.torch_threads)
+        self._render_process: RenderProcess | None = None
+        if options.keyframe_render_process:
+            self._render_process = RenderProcess(RenderServerSettings(
+                options.map_dir, options.tile_cache_bytes, options.max_footprint_m, view.keyframe_samples, options.torch_threads))
+            process = self._render_process
+            self._worker = KeyframeWorker(options.torch_threads, lambda: time.thread_time() + process.cpu_s)
+        else:
+            self._worker = KeyframeWorker(options.torch_threads)
         self._generation = self._worker.cancel()
         self._tracker: Tracker | None = None
         self._smoother = PositionSmoother(options.smoothing)
@@ -245,8 +256,10 @@ class PipelineLocaliser:
                 "last_failure": self._last_failure, "tiles": self.view.store.stats().to_dict()}
 
     def close(self) -> None:
-        """Stop the keyframe worker, close the trace."""
+        """Stop the keyframe worker and its render process, close the trace."""
         self._worker.close()
+        if self._render_process is not None:
+            self._render_process.close()
         self._trace.close()
 
     # -- internals ----------------------------------------------------------------------------
@@ -520,10 +533,14 @@ class PipelineLocaliser:
         tiles = self.view.tiles_near(camera, c2w, options.tracker.renew_translation_m)
         if not tiles:
             raise TilePackError(f"no tile of the map near the keyframe position {np.round(c2w[:, 3], 1).tolist()} m (DRB)")
-        _, renderer = self.view.renderers(tiles)
         config = replace(options.tracker.keyframe, patches=self._budget.patches())
         t0 = time.perf_counter()
-        keyframe = render_keyframe_polled(renderer, camera, c2w, guide, appearance, config, options.keyframe_chunk_rays, poll)
+        if self._render_process is not None:
+            pixels = functools.partial(self._render_process.render_pixels, tiles, camera, c2w,
+                                       appearance=appearance, precision=config.precision)
+        else:
+            pixels = field_pixels(self.view.renderers(tiles)[1], camera, c2w, appearance, config.precision)
+        keyframe = render_keyframe_polled(pixels, camera, c2w, guide, config, options.keyframe_chunk_rays, poll)
         self._budget.record(keyframe.rays // config.patch_size ** 2, time.perf_counter() - t0)
         return keyframe
 

@@ -6,9 +6,9 @@ Every key, its default and its unit (see also ``deploy/latitude-edge.toml`` and 
   file. Relative paths resolve from the directory of the config file.
 - ``tile_cache_mb`` (512.0): memory budget of the tile cache, MiB of tensor bytes.
 - ``prior_threads`` (1): onnxruntime intra-op threads; ``torch_threads`` (1): torch intra-op
-  threads (process-wide). On two cores keep both at 1: the prior and the refinement run one
-  after the other on the daemon thread, and keyframes render on one worker thread while the
-  daemon thread tracks (numpy).
+  threads (process-wide, and the render process's). On two cores keep both at 1: the prior and
+  the refinement run one after the other on the daemon thread, and keyframes render in the
+  render process while the daemon thread tracks (numpy).
 - ``prior_uncertainty_m`` (30.0): metres added to the camera footprint radius when choosing
   tiles around a prior; ``max_footprint_m`` (400.0): cap of the footprint radius (rays near
   the horizon never meet the ground).
@@ -31,6 +31,10 @@ Every key, its default and its unit (see also ``deploy/latitude-edge.toml`` and 
   ``keyframe_min_patches`` (16) and at most ``tracker.keyframe.patches``.
 - ``keyframe_samples`` (``[]``): ``[coarse, fine]`` samples per keyframe ray; empty = those of
   the refinement. ``keyframe_chunk_rays`` (256): rays per render call between cancellation checks.
+- ``keyframe_render_process`` (true): render keyframe renewals in a separate process
+  (:mod:`.render_process`, with its own tile cache of ``tile_cache_mb``) instead of on the worker
+  thread, which shares the interpreter lock with the daemon thread's tracking (one alignment
+  took twice as long while a render ran on a thread).
 - ``[localiser.options.smoothing]``: :class:`~latitude_edge.tracking.smoothing.SmoothingConfig`,
   the causal smoothing of the sent positions with the autopilot's increments
   (``time_constant_s``, 0 = off, the default; ``max_gap_s``, ``max_innovation_m``).
@@ -82,6 +86,7 @@ class PipelineOptions:
     keyframe_appearance: str | int = APPEARANCE_REFINED
     keyframe_samples: tuple[int, int] | None = None
     keyframe_chunk_rays: int = 256
+    keyframe_render_process: bool = True
     keyframe_render_budget_ms: float = 0.0
     keyframe_min_patches: int = 16
     use_autopilot: bool = True
@@ -100,6 +105,7 @@ _SCALARS = {  # key -> (kind, check, expectation)
     "failures_before_relocalise": (int, lambda v: v >= 1, "an integer >= 1"),
     "relock_attempts": (int, lambda v: v >= 0, "an integer >= 0"),
     "keyframe_chunk_rays": (int, lambda v: v >= 1, "an integer >= 1"),
+    "keyframe_render_process": (bool, lambda v: True, "true or false"),
     "keyframe_render_budget_ms": (float, lambda v: math.isfinite(v) and v >= 0, "a non-negative number of ms (0: off)"),
     "keyframe_min_patches": (int, lambda v: v >= 1, "an integer >= 1"),
     "use_autopilot": (bool, lambda v: True, "true or false"),

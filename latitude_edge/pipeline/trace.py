@@ -8,7 +8,8 @@ behind in). Off unless ``[localiser.options.trace]`` names a ``path``; the file 
 and writing stops (with a warning event) once it reaches ``max_mb``.
 
 Each line is an object: ``t_us`` (capture time), ``kind`` (``track`` or ``catch_up``), ``ok``,
-``failures`` / ``realign_failures`` (gate names), ``realigned``, ``keyframe_rejected``, ``bounded``,
+``failures`` / ``realign_failures`` / ``first_failures`` (gate names; the last: what the fit from
+the prediction failed before any recovery), ``realigned``, ``keyframe_rejected``, ``bounded``,
 ``sent`` / ``candidate`` / ``prediction`` / ``keyframe`` poses (metric DRB c2w as
 ``{"p": [x, y, z] metres, "q": [qw, qx, qy, qz]}``; ``sent`` is the pose handed to the daemon,
 which may still refuse it, ``null`` for a failed frame; ``candidate`` the aligner's),
@@ -73,7 +74,7 @@ class FrameTrace:
         sigma_m, sigma_deg = _sigmas(out.covariance_camera)
         record: dict[str, Any] = {
             "t_us": int(out.t_us), "kind": kind, "ok": out.ok, "failures": list(out.failures),
-            "realign_failures": list(out.realign_failures), "realigned": out.realigned,
+            "realign_failures": list(out.realign_failures), "first_failures": list(out.first_failures), "realigned": out.realigned,
             "keyframe_rejected": out.keyframe_rejected, "bounded": out.bounded, "sent": pose_json(sent), "candidate": pose_json(out.candidate_c2w),
             "prediction": pose_json(out.prediction.c2w), "sources": [out.prediction.translation, out.prediction.rotation],
             "keyframe": pose_json(keyframe.c2w), "keyframe_rays": int(keyframe.rays),

@@ -48,11 +48,14 @@ Bounded alignment (``bounded_sigma_m`` > 0): a blurry map can offer a minimum a 
 from a right prediction that fits the frame *better* (demo flight s8-smooth3: from a prediction
 0.31 m off the truth the fit jumped 1.64 m, RMS 0.121 against the track's 0.155, and its
 realignment from the odometry landed there too: three failed frames, a 292 ms gap). A frame
-whose fit failed the prediction check (and its realignment, if any) is aligned once more from
-the prediction with the prediction's horizontal position as a prior of ``bounded_sigma_m``
+whose fit failed the prediction check, with at most the odometry and exposure checks besides (and
+its realignment, if any), is aligned once more from the prediction with the prediction's horizontal position as a prior of ``bounded_sigma_m``
 (:class:`~.aligner.HorizontalPrior`; only when that position was carried by the autopilot's
 increments) and gated like a tracked frame (``TrackResult.bounded``; a keyframe is asked for
-at its pose). At most ``max_bounded_frames`` in a row: the prediction
+at its pose). The exposure check counts because a jump to a wrong minimum often comes with a
+collapsed gain (the keyframe's patches no longer match there: gain 0.13-0.24 against 0.5-0.9 on
+the frames before, in offline replays of the demo mission and in demo flight s8-rb3); the bounded
+fit must pass it itself. At most ``max_bounded_frames`` in a row: the prediction
 carries the track across a few ambiguous frames, it never replaces the images for longer.
 
 A renewal that misleads: a fresh keyframe can render its part of a blurry map shifted, so that
@@ -138,6 +141,8 @@ KeyframeSource = Callable[[PinholeCamera, np.ndarray, Pyramid], Keyframe]
 _REFERENCE_CANDIDATES = 7
 #: Failures that say the pose disagrees with the prediction or the odometry, not that the fit is poor: realigned.
 _GEOMETRIC_FAILURES = frozenset({"prior", "odometry"})
+#: Failures a bounded alignment takes on (with "prior" among them): a jump, and the collapsed gain that often comes with it.
+_BOUNDED_FAILURES = _GEOMETRIC_FAILURES | {"exposure"}
 
 
 @dataclass(frozen=True)
@@ -216,7 +221,9 @@ class TrackResult:
     ``realign_failures``: the gates a realignment failed on (empty when none was tried or it passed);
     ``keyframe_rejected``: the keyframe installed for this frame was dropped, the pose is the
     one aligned to the keyframe it had replaced; ``bounded``: the pose is the bounded
-    alignment's (see the module docstring).
+    alignment's (see the module docstring); ``first_failures``: the gates the fit from the
+    prediction failed (empty when it passed), whatever a realignment, bounded alignment or
+    fall-back made of the frame after it.
     """
 
     t_us: int
@@ -235,6 +242,7 @@ class TrackResult:
     realign_failures: tuple[str, ...] = ()
     keyframe_rejected: bool = False
     bounded: bool = False
+    first_failures: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -366,15 +374,16 @@ class Tracker:
         replaced, self._replaced = self._replaced, None
         out = self._accept(t_us, pyramid, prediction, self._align(t_us, pyramid, prediction), 0.0,
                            {"pyramid": t1 - t0, "align": time.perf_counter() - t1})
+        first = out.failures
         if out.failures and set(out.failures) <= _GEOMETRIC_FAILURES:
             out = self._realign(t_us, pyramid, out)
-        if not out.ok and "prior" in out.failures and set(out.failures) <= _GEOMETRIC_FAILURES:
+        if not out.ok and "prior" in out.failures and set(out.failures) <= _BOUNDED_FAILURES:
             out = self._bounded(t_us, pyramid, prediction, out)
         if not out.ok and replaced is not None:
             out = self._fall_back(t_us, pyramid, prediction, replaced, out)
         if out.ok:
             self._bounded_streak = self._bounded_streak + 1 if out.bounded else 0
-        return out
+        return replace(out, first_failures=first)
 
     def _bounded(self, t_us: int, pyramid: Pyramid, prediction: Prediction, failed: TrackResult) -> TrackResult:
         """The bounded alignment of a frame whose fit jumped from the prediction (and whose
