@@ -56,6 +56,12 @@ def test_a_tile_error_names_the_tile_and_the_process_goes_on(scene, process):  #
     assert process.restarts == restarts
 
 
+def test_load_opens_the_tiles_and_names_a_bad_one(scene, process):  # noqa: F811
+    process.load(["n0_e0"])
+    with pytest.raises(TilePackError, match="n9_e9"):
+        process.load(["n9_e9"])
+
+
 def test_a_dead_process_is_restarted_on_the_next_request(scene, process):  # noqa: F811
     uv = np.array([[20.5, 30.5], [40.5, 12.5]])
     before = process.render_pixels(["n0_e0"], CAMERA, PATH[0], uv, 1, "float32")

@@ -26,7 +26,9 @@ def test_serve_loop_with_the_pipeline_acquires_then_tracks(scene):
     images = [image_at(c2w) for c2w in PATH]
     zenoh_port, autopilot = free_port(), FakeAutopilot()
     options = {"map": str(scene.map_dir), "regressor": str(scene.regressor), **OPTIONS}
-    cfg = daemon_config(zenoh_port, autopilot.port, frames={"max_age_ms": 3000.0},
+    # The camera waits for each frame's outcome and keyframe (up to 60 s each, whatever the load), so the
+    # daemon's frame timeout must not count those waits as a lost camera.
+    cfg = daemon_config(zenoh_port, autopilot.port, frames={"max_age_ms": 3000.0}, gate={"frame_timeout_s": 120.0},
                         geo_reference=dict(GEO), localiser={"factory": "latitude_edge.pipeline:build_localiser", "options": options})
     localiser = build_localiser(cfg)
     try:

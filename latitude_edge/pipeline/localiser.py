@@ -112,7 +112,7 @@ from .keyframes import TIMING_WINDOW, Cancelled, KeyframeWorker, RenderJob, fiel
 from .map_view import MapView
 from .options import PipelineOptions
 from .render_budget import RenderBudget
-from .render_process import RenderProcess, RenderServerSettings
+from .render_process import RenderProcess, RenderProcessError, RenderServerSettings
 from .trace import FrameTrace
 
 
@@ -336,6 +336,7 @@ class PipelineLocaliser:
                 prior_c2w = self.prior.predict(frame.image).c2w_metric
             t1 = time.perf_counter()
             poll()
+            self._preload(camera, prior_c2w)
             image = prepare_image(frame.image, camera.height, camera.width)
             fix = global_fix(image, camera, prior_c2w, self.view, self.options, poll,
                              lambda: self._gravity(frame.capture_usec))
@@ -356,6 +357,23 @@ class PipelineLocaliser:
         self._fixed = True
         self._count("global_fixes")
         return result
+
+    def _preload(self, camera: PinholeCamera, prior_c2w: np.ndarray) -> None:
+        """Have the render process load the tiles around a global fix's prior while the fix runs
+        (on the worker thread, idle until a track exists): the catch-up after the fix renders
+        there at once, and a fresh process took 1.6 s for its first tiles. A tile that fails
+        here fails the fix itself, or the render that needs it (which handles it)."""
+        process = self._render_process
+        if process is None:
+            return
+        tiles = self.view.tiles_near(camera, prior_c2w, self.options.prior_uncertainty_m)
+
+        def job(poll: Callable[[], None]) -> None:
+            try:
+                process.load(tiles)
+            except (TilePackError, RenderProcessError):
+                pass  # see the docstring: the fix or the render reports it
+        self._worker.submit(self._generation, job)
 
     def _start_track(self, frame: Frame, fix: GlobalFix) -> None:
         self._drop("a new global fix")

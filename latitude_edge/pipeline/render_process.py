@@ -10,7 +10,8 @@ CPU time in wall clock.
 
 :class:`RenderProcess` starts a Python interpreter running this module's server with the tile
 pack and the keyframe samples (``python -c`` calling :func:`main`) and talks to it over its stdin / stdout: one request (tiles,
-camera, metric DRB c2w (3, 4), pixels ``uv`` (N, 2), appearance, field precision) at a time,
+camera, metric DRB c2w (3, 4), pixels ``uv`` (N, 2), appearance, field precision; no pixels:
+just load the tiles, :meth:`RenderProcess.load`) at a time,
 one reply (``rgb`` (N, 3) and ``depth_m`` (N,) float64, or an error). The caller (the
 keyframe worker) sends a keyframe chunk by chunk, so cancellation between chunks works as on
 a thread. The process has its own tile cache of the same memory budget, and runs at a lower
@@ -175,6 +176,10 @@ class RenderProcess:
         rgb, depth = _arrays(payload, [(len(uv), 3), (len(uv),)])
         return rgb, depth
 
+    def load(self, tiles: list[str]) -> None:
+        """Have the server load ``tiles`` (and build their renderer) ahead of the renders that need them."""
+        self.render_pixels(tiles, PinholeCamera(1, 1, 1.0, 1.0, 0.5, 0.5), np.eye(3, 4), np.zeros((0, 2)), 0, "float32")
+
     def close(self) -> None:
         """End the server (closing its stdin), killing it if it does not exit within 5 s."""
         with self._lock:
@@ -268,6 +273,9 @@ def serve(settings: RenderServerSettings, stdin: BinaryIO, stdout: BinaryIO) -> 
             app = header["appearance"]
             appearance = app if isinstance(app, int) else torch.tensor(app, dtype=torch.float32)
             _, renderer = view.renderers(list(header["tiles"]))
+            if n == 0:  # a load request (RenderProcess.load)
+                write_message(stdout, {"ok": True, "cpu_s": time.process_time()}, (np.zeros((0, 3)), np.zeros(0)))
+                continue
             with torch.no_grad(), field_precision(str(header["precision"])):
                 rgb, depth = renderer.render_pixels(camera, c2w, torch.from_numpy(uv), appearance)
             write_message(stdout, {"ok": True, "cpu_s": time.process_time()}, (rgb.double().numpy(), depth.double().numpy()))
