@@ -1,0 +1,116 @@
+"""Offline replay of the daemon's tracker over a window of the demo mission (session 9's experiment harness).
+
+Run from the repository root: .venv/bin/python docs/results/demo-flight/replay/replay.py t0=38 t1=50 lag=14 seed=0
+[v=1: every frame] [diag=1: at each keyframe install, the frame aligned from the truth] [tracker='{"gain_range": [0.2, 3.0]}']
+[app_file=F.npy: the keyframes' appearance vector; made by a refinement from the truth at t0 when F is missing].
+Frames: the demo camera (0.5 scale, JPEG q90), simulated autopilot (demo emulator errors), keyframe
+requests rendered at once but installed `lag` frames later (the daemon's worker lag). Starts at truth.
+Prints per-frame events and a summary: raw error mean/max, fail streaks (>=3 = rule-9 gap at 15 Hz)."""
+import sys, json, tomllib, time, dataclasses, numpy as np, torch, cv2
+from pathlib import Path
+sys.path.insert(0, str(Path(__file__).resolve().parents[4]))
+from latitude_edge.config import load_config
+from latitude_edge.sim.city import City
+from latitude_edge.sim.world import flight_lighting, CITY_SEED, CITY_PRESET
+from latitude_edge.sim.mission import mission
+from latitude_edge.sim.vehicle import fly
+from latitude_edge.sim.camera_publisher import camera_c2w
+from latitude_edge.sim.camera_view import render_view
+from latitude_edge.maps.tile_pack import TileStore
+from latitude_edge.pipeline.map_view import MapView
+from latitude_edge.pipeline.options import parse_options
+from latitude_edge.tracking import render_keyframe, Tracker
+from latitude_edge.tracking.tracker import pose_difference
+from latitude_edge.benchmark.autopilot_feed import TrackAutopilot
+torch.set_num_threads(1)
+a = dict(x.split("=", 1) for x in sys.argv[1:])
+t0, t1 = float(a.get("t0", 40)), float(a.get("t1", 50))
+lag, seed, patches = int(a.get("lag", 7)), int(a.get("seed", 0)), int(a.get("patches", 28))
+verbose = int(a.get("v", 0))
+over = json.loads(a.get("tracker", "{}"))
+assets = Path(__file__).resolve().parents[4] / "latitude_edge" / "assets" / "demo"
+cfg = load_config(assets / "latitude-edge.toml")
+po = parse_options(tomllib.loads((assets / "latitude-edge.toml").read_text())["localiser"]["options"], assets.resolve())
+tc = dataclasses.replace(po.tracker, renew_inline=False, keyframe=dataclasses.replace(po.tracker.keyframe, patches=patches), **over)
+cam = cfg.camera.to_camera(); geo = cfg.geo_reference.to_geo_reference()
+traj = fly(mission("demo"))
+P = 66_667
+ticks = list(range(int(round(t0 * 15)), int(round(t1 * 15)) + 1))
+def c2w(k):
+    s = traj.state(k * P)
+    return camera_c2w(s.position_ned_m, s.r_ned_body, cfg.mount, geo)
+WORK = Path(a.get("work", "/tmp/latitude-replay")); WORK.mkdir(parents=True, exist_ok=True)
+cache = WORK / f"frames_{t0:g}_{t1:g}.npz"
+if cache.exists():
+    imgs = dict(np.load(cache))
+else:
+    city = City.generate(CITY_SEED, CITY_PRESET); light = flight_lighting(0)
+    imgs = {}
+    for k in ticks:
+        im = render_view(city, cam, c2w(k), light, 0.5)
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(im, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
+        imgs[str(k)] = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    np.savez(cache, **imgs)
+store = TileStore(po.map_dir, po.tile_cache_bytes)
+r = po.refine
+view = MapView(store, po.max_footprint_m, po.keyframe_samples or (r.coarse_samples, r.fine_samples))
+truths = [c2w(k) for k in ticks]; times = [k * P for k in ticks]
+app_file = Path(a.get("app_file", str(WORK / "app_78.npy")))
+if a.get("app", "fix") != "fix":
+    appearance = int(a["app"])
+elif app_file.exists():
+    appearance = torch.from_numpy(np.load(app_file))
+else:  # what the daemon's global fix would give at this frame: the refinement's appearance from the truth
+    from latitude_edge.refine import refine_pose
+    from latitude_edge.pipeline.global_fix import refined_appearance
+    tiles = view.tiles_near(cam, truths[0], po.prior_uncertainty_m)
+    rend, _ = view.renderers(tiles)
+    img0 = imgs[str(ticks[0])].astype(np.float32) / 255.0
+    res = refine_pose(img0, cam, truths[0], rend, po.refine)
+    appearance = refined_appearance(res)
+    np.save(app_file, appearance.detach().numpy())
+    print("fix appearance refined; final pose err", pose_difference(res.c2w, truths[0]))
+def source(camera, pose, guide):
+    tiles = view.tiles_near(camera, pose, tc.renew_translation_m)
+    _, rend = view.renderers(tiles)
+    return render_keyframe(rend, camera, pose, guide, appearance, tc.keyframe)
+ap = TrackAutopilot(np.asarray(cfg.geo_reference.r_ned_drb), np.asarray(cfg.mount.r_body_camera)).simulate(truths, times, seed)
+tracker = Tracker(cam, source, tc, TrackAutopilot(np.asarray(cfg.geo_reference.r_ned_drb), np.asarray(cfg.mount.r_body_camera)).motion_model())
+ap.feed(tracker.motion, 0)
+tracker.start(times[0], imgs[str(ticks[0])], truths[0])
+pending = None  # (install at frame index, keyframe)
+errs, streak, streaks, fails, ev = [], 0, [], 0, {"R": 0, "B": 0, "X": 0}
+tw = time.perf_counter()
+for i in range(1, len(ticks)):
+    ap.feed(tracker.motion, i)
+    if pending is not None and i >= pending[0]:
+        tracker.set_keyframe(pending[1])
+        if int(a.get("diag", 0)):
+            from latitude_edge.tracking.aligner import align as _align
+            from latitude_edge.tracking import gravity_prior as _gp
+            kf = pending[1]; j = pending[2]
+            pyr = tracker.pyramid(imgs[str(ticks[i])])
+            from latitude_edge.tracking.motion_model import Prediction as _P, SOURCE_ATTITUDE as _SA, SOURCE_POSITION as _SP
+            r_truth = tracker._align(times[i], pyr, _P(times[i], truths[i], _SA, _SP))
+            print(f"   install at {ticks[i]/15:.2f}: kf pose err {pose_difference(kf.c2w, truths[j])[0]:.2f} m (req {ticks[j]/15:.2f}); align from truth -> err {pose_difference(r_truth.c2w, truths[i])[0]:.2f} rms {r_truth.rms:.3f} g {r_truth.exposure[0]:.2f}")
+        pending = None
+    out = tracker.track(times[i], imgs[str(ticks[i])])
+    if out.keyframe_requested or (tracker.request is not None and pending is None):
+        req = tracker.request
+        pending = (i + lag, source(cam, req.c2w, req.guide), i)
+        # the daemon's worker clears the request when it installs; keep it set until then
+    e = pose_difference(out.candidate_c2w, truths[i])[0]
+    ep = pose_difference(out.prediction.c2w, truths[i])[0]
+    tag = ("R" if out.realigned else "") + ("B" if out.bounded else "") + ("X" if out.keyframe_rejected else "")
+    for c in tag: ev[c] += 1
+    if out.ok:
+        errs.append(e); streak = 0
+    else:
+        fails += 1; streak += 1
+        if streak == 3: streaks.append(round(ticks[i] / 15, 2))
+    if verbose or not out.ok or tag:
+        print(f"{ticks[i]/15:7.2f} {'ok ' if out.ok else 'BAD'} err {e:.2f} pred {ep:.2f} rms {out.alignment.rms:.3f} g {out.alignment.exposure[0]:.2f} kf {pose_difference(tracker.keyframe.c2w, truths[i])[0]:.1f}m {tag} {list(out.failures)} {list(out.realign_failures)} first {list(out.first_failures)}")
+errs = np.array(errs)
+print(json.dumps({"window": [t0, t1], "lag": lag, "seed": seed, "over": over, "frames": len(ticks) - 1, "fails": fails,
+                  "gaps3": streaks, "err_mean": round(float(errs.mean()), 3), "err_p95": round(float(np.percentile(errs, 95)), 3),
+                  "err_max": round(float(errs.max()), 3), "events": ev, "wall_s": round(time.perf_counter() - tw, 1)}))
