@@ -166,14 +166,12 @@ class PipelineLocaliser:
         self._fixed = False  # a global fix was made (the autopilot has our poses since)
         self._events = events or EventLog()
         self._feed = AutopilotFeed()
-        self._render_process: RenderProcess | None = None
-        if options.keyframe_render_process:
-            self._render_process = RenderProcess(RenderServerSettings(
-                options.map_dir, options.tile_cache_bytes, options.max_footprint_m, view.keyframe_samples, options.torch_threads))
-            process = self._render_process
-            self._worker = KeyframeWorker(options.torch_threads, lambda: time.thread_time() + process.cpu_s)
-        else:
-            self._worker = KeyframeWorker(options.torch_threads)
+        self._render_process = RenderProcess(RenderServerSettings(
+            options.map_dir, options.tile_cache_bytes, options.max_footprint_m, view.keyframe_samples,
+            options.torch_threads)) if options.keyframe_render_process else None
+        process = self._render_process  # its CPU time counts as the worker's
+        self._worker = KeyframeWorker(options.torch_threads, time.thread_time if process is None
+                                      else lambda: time.thread_time() + process.cpu_s)
         self._generation = self._worker.cancel()
         self._tracker: Tracker | None = None
         self._smoother = PositionSmoother(options.smoothing)

@@ -9,10 +9,11 @@ it ran in a process; in demo flights the worker thread's renders took 1.4-2.0 ti
 CPU time in wall clock.
 
 :class:`RenderProcess` starts a Python interpreter running this module's server with the tile
-pack and the keyframe samples (``python -c`` calling :func:`main`) and talks to it over its stdin / stdout: one request (tiles,
-camera, metric DRB c2w (3, 4), pixels ``uv`` (N, 2), appearance, field precision; no pixels:
-just load the tiles, :meth:`RenderProcess.load`) at a time,
-one reply (``rgb`` (N, 3) and ``depth_m`` (N,) float64, or an error). The caller (the
+pack and the keyframe samples (``python -c`` calling :func:`main`) and talks to it over its
+stdin / stdout, one request at a time: a render (tiles, camera, metric DRB c2w (3, 4), pixels
+``uv`` (N, 2), appearance, field precision; the reply: ``rgb`` (N, 3) and ``depth_m`` (N,)
+float64, through :func:`~.keyframes.field_pixels` as in the daemon) or a load of tiles
+(:meth:`RenderProcess.load`); a reply may be an error instead. The caller (the
 keyframe worker) sends a keyframe chunk by chunk, so cancellation between chunks works as on
 a thread. The process has its own tile cache of the same memory budget, and runs at a lower
 priority (:data:`RENDER_NICENESS`): a keyframe can wait, a frame cannot.
@@ -151,14 +152,23 @@ class RenderProcess:
         else:  # a torch vector (the refinement's) or an array
             vector = appearance.detach().cpu().numpy() if hasattr(appearance, "detach") else appearance
             app = [float(v) for v in np.asarray(vector, dtype=np.float64).ravel()]
-        header = {"tiles": list(tiles), "camera": [camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy],
+        header = {"op": "render", "tiles": list(tiles), "camera": [camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy],
                   "c2w": [float(v) for v in np.asarray(c2w, dtype=np.float64).ravel()], "appearance": app,
                   "precision": precision, "rays": len(uv)}
+        rgb, depth = _arrays(self._exchange(header, (uv,)), [(len(uv), 3), (len(uv),)])
+        return rgb, depth
+
+    def load(self, tiles: list[str]) -> None:
+        """Have the server load ``tiles`` (and build their renderer) ahead of the renders that need them."""
+        self._exchange({"op": "load", "tiles": list(tiles)})
+
+    def _exchange(self, header: dict[str, Any], arrays: tuple[np.ndarray, ...] = ()) -> bytes:
+        """Send one request, return its reply's payload; raises the reply's error (see the module docstring)."""
         with self._lock:
             if self._proc is None or self._proc.poll() is not None:
                 self._restart()
             try:
-                write_message(self._proc.stdin, header, (uv,))
+                write_message(self._proc.stdin, header, arrays)
                 reply = read_message(self._proc.stdout)
             except (OSError, ValueError) as e:  # a broken pipe, or a closed stream
                 self._fail(f"render process: {e}")
@@ -168,17 +178,8 @@ class RenderProcess:
                 self._fail(f"render process exited (code {self._proc.wait()})")
             head, payload = reply
             self._cpu_s = float(head.get("cpu_s", self._cpu_s))
-        if not head.get("ok"):
-            message = str(head.get("message", "unknown error"))
-            if head.get("error") == "TilePackError":
-                raise TilePackError(message)
-            raise RenderProcessError(f"render process: {head.get('error')}: {message}")
-        rgb, depth = _arrays(payload, [(len(uv), 3), (len(uv),)])
-        return rgb, depth
-
-    def load(self, tiles: list[str]) -> None:
-        """Have the server load ``tiles`` (and build their renderer) ahead of the renders that need them."""
-        self.render_pixels(tiles, PinholeCamera(1, 1, 1.0, 1.0, 0.5, 0.5), np.eye(3, 4), np.zeros((0, 2)), 0, "float32")
+        _raise_for(head, "render process")
+        return payload
 
     def close(self) -> None:
         """End the server (closing its stdin), killing it if it does not exit within 5 s."""
@@ -191,12 +192,9 @@ class RenderProcess:
         self._cpu_s = 0.0
         ready = self._wait_ready()
         if ready is None or not ready[0].get("ok"):
-            message = "exited before it was ready" if ready is None else ready[0].get("message", "not ready")
-            error = ready[0].get("error") if ready is not None else None
             self._stop()
-            if error == "TilePackError":
-                raise TilePackError(message)
-            raise RenderProcessError(f"render process for {self.settings.map_dir}: {message}")
+            _raise_for({"error": "exit", "message": "exited before it was ready"} if ready is None else ready[0],
+                       f"render process for {self.settings.map_dir}")
 
     def _wait_ready(self) -> tuple[dict[str, Any], bytes] | None:
         result: list[tuple[dict[str, Any], bytes] | None | BaseException] = []
@@ -239,6 +237,22 @@ class RenderProcess:
         proc.stdout.close()
 
 
+def _raise_for(head: dict[str, Any], context: str) -> None:
+    """Raise the error a reply header reports (``TilePackError`` as itself), if any."""
+    if head.get("ok"):
+        return
+    message = str(head.get("message", "unknown error"))
+    if head.get("error") == "TilePackError":
+        raise TilePackError(message)
+    raise RenderProcessError(f"{context}: {head.get('error')}: {message}")
+
+
+def _reply(stream: BinaryIO, arrays: tuple[np.ndarray, ...] = (), error: Exception | None = None) -> None:
+    """The server's reply: ok with ``arrays``, or ``error`` by type name and message; with its CPU seconds."""
+    status = {"ok": True} if error is None else {"ok": False, "error": type(error).__name__, "message": str(error)}
+    write_message(stream, {**status, "cpu_s": time.process_time()}, arrays)
+
+
 def _read_or_error(stream: BinaryIO) -> tuple[dict[str, Any], bytes] | None | BaseException:
     try:
         return read_message(stream)
@@ -251,7 +265,7 @@ def serve(settings: RenderServerSettings, stdin: BinaryIO, stdout: BinaryIO) -> 
     import torch
 
     from ..maps.tile_pack import TileStore
-    from ..nerf.precision import field_precision
+    from .keyframes import field_pixels
     from .map_view import MapView
 
     torch.set_num_threads(settings.torch_threads)
@@ -259,28 +273,25 @@ def serve(settings: RenderServerSettings, stdin: BinaryIO, stdout: BinaryIO) -> 
     try:
         view = MapView(TileStore(settings.map_dir, settings.tile_cache_bytes), settings.max_footprint_m, settings.samples)
     except Exception as e:
-        write_message(stdout, {"ok": False, "error": type(e).__name__, "message": str(e), "cpu_s": time.process_time()})
+        _reply(stdout, error=e)
         return
-    write_message(stdout, {"ok": True, "cpu_s": time.process_time()})
+    _reply(stdout)
     while (message := read_message(stdin)) is not None:
         header, payload = message
         try:
-            n = int(header["rays"])
-            (uv,) = _arrays(payload, [(n, 2)])
+            _, renderer = view.renderers(list(header["tiles"]))
+            if header["op"] == "load":
+                _reply(stdout)
+                continue
+            (uv,) = _arrays(payload, [(int(header["rays"]), 2)])
             w, h, fx, fy, cx, cy = header["camera"]
             camera = PinholeCamera(int(w), int(h), float(fx), float(fy), float(cx), float(cy))
-            c2w = torch.tensor(header["c2w"], dtype=torch.float64).reshape(3, 4)
+            c2w = np.asarray(header["c2w"], dtype=np.float64).reshape(3, 4)
             app = header["appearance"]
             appearance = app if isinstance(app, int) else torch.tensor(app, dtype=torch.float32)
-            _, renderer = view.renderers(list(header["tiles"]))
-            if n == 0:  # a load request (RenderProcess.load)
-                write_message(stdout, {"ok": True, "cpu_s": time.process_time()}, (np.zeros((0, 3)), np.zeros(0)))
-                continue
-            with torch.no_grad(), field_precision(str(header["precision"])):
-                rgb, depth = renderer.render_pixels(camera, c2w, torch.from_numpy(uv), appearance)
-            write_message(stdout, {"ok": True, "cpu_s": time.process_time()}, (rgb.double().numpy(), depth.double().numpy()))
+            _reply(stdout, field_pixels(renderer, camera, c2w, appearance, str(header["precision"]))(uv))
         except Exception as e:  # reported to the client, which raises it; the server goes on
-            write_message(stdout, {"ok": False, "error": type(e).__name__, "message": str(e), "cpu_s": time.process_time()})
+            _reply(stdout, error=e)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -297,7 +308,3 @@ def main(argv: list[str] | None = None) -> None:
     protocol = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
     serve(settings, sys.stdin.buffer, protocol)
-
-
-if __name__ == "__main__":
-    main()

@@ -383,7 +383,7 @@ class Tracker:
             out = self._fall_back(t_us, pyramid, prediction, replaced, out)
         if out.ok:
             self._bounded_streak = self._bounded_streak + 1 if out.bounded else 0
-        return replace(out, first_failures=first)
+        return replace(out, first_failures=first) if first else out  # a passing fit: nothing to record (every frame)
 
     def _bounded(self, t_us: int, pyramid: Pyramid, prediction: Prediction, failed: TrackResult) -> TrackResult:
         """The bounded alignment of a frame whose fit jumped from the prediction (and whose
