@@ -15,7 +15,7 @@ from latitude_edge.nerf.mega_nerf import MegaNeRF
 from latitude_edge.nerf.renderer import MapRenderer
 from latitude_edge.sim.city_renderer import look_at
 from latitude_edge.tracking.aligner import AlignConfig, align
-from latitude_edge.tracking.keyframe import (KeyframeConfig, keyframe_from_rgbd, keyframe_from_samples,
+from latitude_edge.tracking.keyframe import (KeyframeConfig, keyframe_from_rgbd, keyframe_from_samples, reproject_guide,
                                              keyframe_pixels, patch_pixels, render_keyframe, select_patches)
 from latitude_edge.tracking.pyramid import Pyramid, grey_image, luma, sample
 from latitude_edge.tracking.tracker import pose_difference
@@ -125,6 +125,28 @@ def test_a_sloped_plane_is_kept_and_a_step_is_not():
     kf = keyframe_from_samples(SMALL, np.eye(3, 4), uv, np.full((32, 3), 0.5), depth, config)
     assert kf.point_counts == (16, 4, 1)
     np.testing.assert_allclose(-kf.levels[0].points[:, 2], plane[:16])
+
+
+def test_a_guide_reprojected_over_a_plane_is_the_frame_shifted():
+    """A frame of a fronto-parallel plane 40 m away, seen from a view 10 m to its right (camera
+    x): every point moves 8 pixels left in the view (f = 32 px), so the reprojected guide is the
+    frame shifted by 8 columns exactly (bilinear at whole pixels); the 8 columns the frame did
+    not see repeat its border."""
+    rng = np.random.default_rng(3)
+    image = rng.uniform(0.0, 1.0, (32, 64)).astype(np.float32)
+    camera = PinholeCamera(64, 32, 32.0, 32.0, 32.0, 16.0)
+    frame_c2w = np.concatenate([np.eye(3), np.zeros((3, 1))], 1)
+    view_c2w = frame_c2w.copy()
+    view_c2w[0, 3] = 10.0
+    guide = Pyramid.build(image, 3)
+    out = reproject_guide(guide, camera, frame_c2w, view_c2w, 40.0)
+    assert len(out.levels) == 3 and out.size == guide.size
+    warped = out.levels[0].intensity
+    assert np.allclose(warped[:, :-8], image[:, 8:], atol=1e-6)
+    assert np.allclose(warped[:, -8:], image[:, -1:], atol=1e-6)
+    assert np.allclose(reproject_guide(guide, camera, frame_c2w, frame_c2w, 40.0).levels[0].intensity, image, atol=1e-6)
+    with pytest.raises(ValueError, match="depth_m"):
+        reproject_guide(guide, camera, frame_c2w, view_c2w, 0.0)
 
 
 def test_keyframe_from_rgbd_checks_sizes():

@@ -81,6 +81,49 @@ def test_keyframe_renewal_can_be_left_to_the_caller():
     assert tracker.track(3 * FRAME_US, frame(3)[0]).ok
 
 
+def test_renewals_are_rendered_ahead_by_the_measured_renewal_lag():
+    """Keyframes rendered elsewhere arrive a renewal lag after their request. The first request
+    (no lag measured yet) is at the accepted pose with the frame as its guide; its keyframe is
+    installed two frames later, so the next request is carried 0.2 s ahead by the autopilot's
+    increments (to frame 5's pose, from frame 3's), with the frame reprojected there as its
+    guide (closer to frame 5's image than frame 3's own); without the increments, or with
+    ``renew_lead_max_s = 0``, it stays at the accepted pose."""
+    config = replace(CONFIG, renew_translation_m=0.5, renew_inline=False)
+    tracker = _tracker_with_autopilot(config)
+    for k in (5, 6):
+        _feed_autopilot(tracker.motion, k)
+    first = tracker.track(FRAME_US, frame(1)[0])
+    assert first.ok and first.keyframe_requested
+    request = tracker.request
+    assert np.array_equal(request.c2w, first.c2w)
+    assert np.array_equal(request.guide.levels[0].intensity, tracker.pyramid(frame(1)[0]).levels[0].intensity)
+    assert tracker.track(2 * FRAME_US, frame(2)[0]).ok
+    tracker.set_keyframe(tracker.source(CAMERA, request.c2w, request.guide))
+    third = tracker.track(3 * FRAME_US, frame(3)[0])
+    assert third.ok and third.keyframe_requested
+    ahead = tracker.request
+    assert pose_difference(ahead.c2w, pose(5))[0] < 0.3 and pose_difference(ahead.c2w, third.c2w)[0] > 1.2
+    assert pose_difference(ahead.c2w, pose(5))[1] < 0.5
+
+    def mismatch(image: np.ndarray, k: int) -> float:
+        inner = (slice(8, -8), slice(16, -16))
+        return float(np.abs(image[inner] - tracker.pyramid(frame(k)[0]).levels[0].intensity[inner]).mean())
+
+    assert mismatch(ahead.guide.levels[0].intensity, 5) < 0.8 * mismatch(tracker.pyramid(frame(3)[0]).levels[0].intensity, 5)
+    tracker.set_keyframe(tracker.source(CAMERA, ahead.c2w, ahead.guide))
+    assert tracker.track(4 * FRAME_US, frame(4)[0]).ok
+
+    for other in (_tracker(config), _tracker_with_autopilot(replace(config, renew_lead_max_s=0.0))):
+        req = None
+        for k in (1, 2, 3):
+            out = other.track(k * FRAME_US, frame(k)[0])
+            assert out.ok
+            if k == 2:
+                other.set_keyframe(other.source(CAMERA, req.c2w, req.guide))
+            req = other.request
+        assert np.array_equal(req.c2w, out.c2w)
+
+
 def test_a_big_jump_is_a_failure_not_a_wrong_pose():
     # A fix 25 m off: the frames do not match the keyframe rendered there.
     wrong = pose(0).copy()
@@ -366,13 +409,14 @@ def test_a_fit_that_jumps_to_a_better_wrong_minimum_gets_a_bounded_alignment(mon
     blurry map), its realignment too; the prediction from the autopilot's increments is right.
     Off (sigma 0) the frames fail the prior check; on, each is aligned again with the
     prediction's horizontal position as a prior and accepted as ``bounded`` near the truth, with
-    a keyframe asked for, two in a row at most (``max_bounded_frames``): the third fails."""
+    a keyframe asked for, for 0.15 s from the first (``max_bounded_s``; frames 0.1 s apart): the
+    third fails."""
     import latitude_edge.tracking.tracker as module
 
     real_align = module.align
     jumping = _free_fits(real_align, lambda result, c2w: replace(result, c2w=_sideways(c2w, 1.5)))
 
-    config = replace(CONFIG, bounded_sigma_m=sigma_m, max_bounded_frames=2, gate_translation_m=0.75, renew_inline=False,
+    config = replace(CONFIG, bounded_sigma_m=sigma_m, max_bounded_s=0.15, gate_translation_m=0.75, renew_inline=False,
                      renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0)
     held = _tracker(config)  # no autopilot: the prediction is a held pose, never a bound
     tracker = _tracker_with_autopilot(config)
@@ -423,5 +467,7 @@ def test_a_jump_with_a_collapsed_gain_gets_a_bounded_alignment_a_low_gain_alone_
 def test_bounded_alignment_settings_are_checked():
     with pytest.raises(ValueError, match="tracker.bounded_sigma_m"):
         TrackerConfig(bounded_sigma_m=-0.1)
-    with pytest.raises(ValueError, match="tracker.max_bounded_frames"):
-        TrackerConfig(max_bounded_frames=-1)
+    with pytest.raises(ValueError, match="tracker.max_bounded_s"):
+        TrackerConfig(max_bounded_s=-1)
+    with pytest.raises(ValueError, match="tracker.renew_lead_max_s"):
+        TrackerConfig(renew_lead_max_s=float("nan"))

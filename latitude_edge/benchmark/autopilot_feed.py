@@ -9,6 +9,7 @@ would stream, with its error model and defaults:
 - ATTITUDE roll / pitch: the truth plus a constant bias (``attitude_bias_deg``) and white noise
   (``attitude_noise_deg``); yaw: the truth plus the drift of a biased gyro
   (``gyro_bias_rad_s`` x time since the first frame) and white gyro noise integrated per frame;
+  yawspeed: that yaw's rate (central differences);
 - LOCAL_POSITION_NED: the truth plus a random walk of the optical-flow velocity noise
   (``velocity_noise_m_s`` white per axis, integrated over the frame interval) and its horizontal
   scale error (``scale_error`` x distance flown), with the velocity from the true motion.
@@ -90,10 +91,11 @@ class SimulatedAutopilot:
         gyro_walk = np.cumsum(rng.normal(0.0, 1.0, len(truths)) * noise.gyro_noise_rad_s * dt)
         rpy[:, 2] = (rpy[:, 2] + noise.gyro_bias_rad_s * t_s + gyro_walk + np.pi) % (2 * np.pi) - np.pi
         self.rpy_rad = rpy
+        self.yaw_rate_rad_s = np.gradient(np.unwrap(rpy[:, 2]), t_s) if len(t_s) > 1 else np.zeros(len(t_s))  # ATTITUDE's yawspeed
         self.times_us = [int(t) for t in times_us]
 
     def feed(self, motion: MotionModel, k: int) -> None:
         """Hand the motion model the samples of pose ``k`` (what has arrived when frame ``k`` is processed)."""
         t = self.times_us[k]
-        motion.add_attitude(t, *(float(v) for v in self.rpy_rad[k]))
+        motion.add_attitude(t, *(float(v) for v in self.rpy_rad[k]), yaw_rate=float(self.yaw_rate_rad_s[k]))
         motion.add_local_position(t, *(float(v) for v in self.position_ned_m[k]), velocity=tuple(float(v) for v in self.velocity_ned_m_s[k]))

@@ -60,10 +60,9 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   frame is a line of the per-frame trace when ``trace`` is on (:mod:`.trace`). Keyframe
   renewal is out of line: the tracker's request is rendered for the
   :class:`~.keyframes.KeyframeWorker` thread (by the render process) and installed at the start of a later frame. It is
-  rendered at the requesting frame's verified pose, with that frame as the guide that picks its
-  pixels: a keyframe rendered ahead, at the motion model's pose one renewal lag later, has its
-  pixels picked on a view they are no longer in, and in an offline replay of the demo video with
-  a 1 s lag it tracked at 0.34 m mean against 0.13 m for the requesting pose (0.12 m with no lag).
+  rendered where the request says: the requesting frame's verified pose carried one renewal lag
+  ahead by the autopilot's increments, with that frame reprojected there as the guide that picks
+  its pixels (:mod:`latitude_edge.tracking.tracker`, "leading the renewals").
 
 The daemon decides resets: a GLOBAL result is a re-acquisition, whether the daemon is
 ACQUIRING again or still TRACKING (its ``lost_after`` above ``failures_before_relocalise``); it
@@ -533,8 +532,7 @@ class PipelineLocaliser:
             self._trace.frame(kind, out, sent, self._tracker.keyframe, out.t_us - self._keyframe_from_us)
 
     def _submit_renewal(self) -> None:
-        """Hand the tracker's keyframe request to the worker: rendered at the request's verified
-        pose, its frame the guide (see the module docstring for why not ahead)."""
+        """Hand the tracker's keyframe request to the worker: rendered at the request's pose with its guide."""
         tracker = self._tracker
         request = tracker.request
         self._renewal_requested_us = request.t_us

@@ -386,26 +386,32 @@ class MotionModel:
             return None
         return np.concatenate([self.r_ned_drb.T @ att @ self.r_body_camera, (self.r_ned_drb.T @ pos)[:, None]], 1)
 
-    def carry(self, t_from: int, c2w: np.ndarray, t_to: int) -> np.ndarray | None:
+    def carry(self, t_from: int, c2w: np.ndarray, t_to: int, extrapolate_us: int | None = None) -> np.ndarray | None:
         """``c2w`` (3, 4) metric DRB at ``t_from`` carried to ``t_to`` by the autopilot's attitude
         and position increments alone (e.g. the last tracked pose to a relocalisation's frame),
-        or ``None`` when the samples do not cover both times."""
+        or ``None`` when the samples do not cover both times. ``extrapolate_us`` (default the
+        model's) is how far past the newest samples their rates are followed, e.g. to carry a
+        pose to where the vehicle will be when a keyframe render finishes."""
         pose = np.asarray(c2w, dtype=np.float64)
-        rot, trans = self._increments(_check_time(t_from, "carry t_from"), pose, _check_time(t_to, "carry t_to"))
+        reach = self.extrapolate_us if extrapolate_us is None else _check_time(extrapolate_us, "carry extrapolate_us")
+        rot, trans = self._increments(_check_time(t_from, "carry t_from"), pose, _check_time(t_to, "carry t_to"), reach)
         return None if rot is None or trans is None else np.concatenate([rot, trans[:, None]], 1)
 
-    def _increments(self, t2: int, pose2: np.ndarray, t: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def _increments(self, t2: int, pose2: np.ndarray, t: int,
+                    extrapolate_us: int | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The rotation and camera position at ``t`` from ``pose2`` at ``t2`` and the autopilot's
-        increments between them (see the module docstring); ``None`` for a kind not covered."""
+        increments between them (see the module docstring; ``t``'s samples extrapolated within
+        ``extrapolate_us``, default the model's); ``None`` for a kind not covered."""
         r2, p2 = pose2[:, :3], pose2[:, 3]
         rot = trans = None
+        reach = self.extrapolate_us if extrapolate_us is None else extrapolate_us
         att_then = self._gyro.at(t2, self.tolerance_us, self.extrapolate_us)
-        att_now = self._gyro.at(t, self.tolerance_us, self.extrapolate_us)
+        att_now = self._gyro.at(t, self.tolerance_us, reach)
         if att_then is not None and att_now is not None:
             c = self.r_body_camera
             rot = r2 @ c.T @ att_then.T @ att_now @ c
         pos_then = self._odometry.at(t2, self.tolerance_us, self.extrapolate_us)
-        pos_now = self._odometry.at(t, self.tolerance_us, self.extrapolate_us)
+        pos_now = self._odometry.at(t, self.tolerance_us, reach)
         if pos_then is not None and pos_now is not None:
             trans = p2 + self.r_ned_drb.T @ self._heading_correction(t2, r2) @ (pos_now - pos_then)
         return rot, trans

@@ -55,8 +55,11 @@ increments) and gated like a tracked frame (``TrackResult.bounded``; a keyframe 
 at its pose). The exposure check counts because a jump to a wrong minimum often comes with a
 collapsed gain (the keyframe's patches no longer match there: gain 0.13-0.24 against 0.5-0.9 on
 the frames before, in offline replays of the demo mission and in demo flight s8-rb3); the bounded
-fit must pass it itself. At most ``max_bounded_frames`` in a row: the prediction
-carries the track across a few ambiguous frames, it never replaces the images for longer.
+fit must pass it itself. Bounded frames in a row span at most ``max_bounded_s`` (from the
+first): the prediction carries the track across ambiguous frames until the keyframe renewal a
+bounded frame asks for arrives (a renewal lag, 0.5-0.9 s on the demo machine; with a limit of
+three frames, demo flight s9-f1 failed four frames after three bounded ones at 136 s), it never
+replaces the images for longer.
 
 A renewal that misleads: a fresh keyframe can render its part of a blurry map shifted, so that
 every frame aligned to it lands 0.7-1 m from the truth while its residuals are low (demo flight
@@ -111,6 +114,22 @@ happens inside :meth:`Tracker.track`; otherwise the tracker keeps aligning to th
 and leaves a :class:`KeyframeRequest` in :attr:`Tracker.request` for the caller to render
 elsewhere (a worker thread; a 2048-ray render through the edge field takes seconds on two
 cores) and hand back with :meth:`Tracker.set_keyframe`.
+
+Leading the renewals: a keyframe rendered elsewhere arrives a *renewal lag* after its request
+(0.45-0.9 s on the demo machine), by when the vehicle has flown on: at 7 m/s a keyframe rendered
+at the request's pose is 3-6 m behind when installed, and on a 4 m renewal rule 7-10 m behind
+when replaced; the gain fades with that distance and the fits find wrong minima (demo flights s9-f1 at
+136 s, s9-f2 at 124 and 148 s). So the tracker measures the lag (the time from a request to the
+first frame tracked on its keyframe, averaged) and, when the autopilot's increments cover the
+frame, renders ahead: the request's pose is the accepted pose carried by the increments that
+lag ahead (:meth:`MotionModel.carry`, following the newest velocity and yaw rate), at most
+``renew_lead_max_s``, and the translation and rotation renewal rules test that carried pose, so
+a keyframe stays within ``renew_translation_m`` of the vehicle over its life instead of
+``renew_translation_m`` plus twice the lag's flight, for the same number of renders. Its guide is the frame reprojected to that
+pose over the plane at the keyframe's median depth (:func:`~.keyframe.reproject_guide`): patches
+picked on the frame itself would lie where the texture was, not where it will be (an offline
+replay of the demo video with a 1 s lag tracked at 0.34 m mean that way, against 0.13 m for a
+keyframe at the requesting pose).
 """
 
 from __future__ import annotations
@@ -126,7 +145,7 @@ import numpy as np
 from ..camera import PinholeCamera
 from .aligner import AlignConfig, AlignResult, GravityPrior, HeightPrior, HorizontalPrior, RotationPrior, align
 from .covariance import camera_to_map, condition_number, marginal_information, pose_covariance, standard_deviations
-from .keyframe import Keyframe, KeyframeConfig
+from .keyframe import Keyframe, KeyframeConfig, reproject_guide
 from .motion_model import SOURCE_ATTITUDE, SOURCE_POSITION, MotionModel, Prediction
 from .pyramid import Pyramid
 
@@ -141,6 +160,8 @@ KeyframeSource = Callable[[PinholeCamera, np.ndarray, Pyramid], Keyframe]
 _REFERENCE_CANDIDATES = 7
 #: Failures that say the pose disagrees with the prediction or the odometry, not that the fit is poor: realigned.
 _GEOMETRIC_FAILURES = frozenset({"prior", "odometry"})
+#: Weight of each new renewal lag in its running mean (about the last four renewals count).
+_LAG_WEIGHT = 0.25
 #: Failures a bounded alignment takes on (with "prior" among them): a jump, and the collapsed gain that often comes with it.
 _BOUNDED_FAILURES = _GEOMETRIC_FAILURES | {"exposure"}
 
@@ -175,8 +196,9 @@ class TrackerConfig:
     odometry_gate_deg: float = 2.0
     relocate_spacing_m: float = 1.5
     bounded_sigma_m: float = 0.0
-    max_bounded_frames: int = 3
+    max_bounded_s: float = 0.2
     renew_inline: bool = True
+    renew_lead_max_s: float = 1.0
 
     def __post_init__(self) -> None:
         if len(self.align.iterations) != self.keyframe.levels:
@@ -193,14 +215,14 @@ class TrackerConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0 <= v <= 1):
                 raise ValueError(f"tracker.{name}: expected a fraction in [0, 1], got {v!r}")
-        for name, low in (("min_points", 1), ("max_bounded_frames", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise ValueError(f"tracker.{name}: expected an integer >= {low}, got {v!r}")
+        if isinstance(self.min_points, bool) or not isinstance(self.min_points, int) or self.min_points < 1:
+            raise ValueError(f"tracker.min_points: expected an integer >= 1, got {self.min_points!r}")
         if isinstance(self.bounded_sigma_m, bool) or not (isinstance(self.bounded_sigma_m, (int, float)) and self.bounded_sigma_m >= 0):
             raise ValueError(f"tracker.bounded_sigma_m: expected a non-negative number (0: off), got {self.bounded_sigma_m!r}")
-        if isinstance(self.relocate_radius_m, bool) or not (isinstance(self.relocate_radius_m, (int, float)) and self.relocate_radius_m >= 0):
-            raise ValueError(f"tracker.relocate_radius_m: expected a non-negative number, got {self.relocate_radius_m!r}")
+        for name in ("relocate_radius_m", "renew_lead_max_s", "max_bounded_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"tracker.{name}: expected a non-negative number, got {v!r}")
         lo, hi = self.gain_range
         if not 0 < lo < 1 < hi:
             raise ValueError(f"tracker.gain_range: expected (low, high) with 0 < low < 1 < high, got {self.gain_range!r}")
@@ -247,7 +269,8 @@ class TrackResult:
 
 @dataclass(frozen=True)
 class KeyframeRequest:
-    """A keyframe to render: ``source(camera, c2w, guide)`` for the frame accepted at ``t_us``."""
+    """A keyframe to render: ``source(camera, c2w, guide)`` for the frame accepted at ``t_us``
+    (``c2w`` that frame's pose, or where it will be a renewal lag later: "leading the renewals")."""
 
     t_us: int
     c2w: np.ndarray
@@ -299,7 +322,9 @@ class Tracker:
         self._baseline_rms: float | None = None
         self._replaced: tuple[Keyframe, float | None] | None = None  # the keyframe the last install replaced, for one frame
         self._history: deque[tuple[int, np.ndarray]] = deque()  # accepted (t_us, c2w) of the odometry window
-        self._bounded_streak = 0  # bounded frames accepted since the last free one
+        self._bounded_since_us: int | None = None  # the first of the bounded frames accepted since the last free one
+        self._renewal_lag_us: float | None = None  # mean time from a request to the first frame on its keyframe
+        self._installed_request_us: int | None = None  # the request time of a keyframe no frame has used yet
 
     @property
     def active(self) -> bool:
@@ -316,6 +341,7 @@ class Tracker:
     def set_keyframe(self, keyframe: Keyframe) -> None:
         """Install a keyframe (e.g. rendered for :attr:`request`); clears the request. The one it
         replaces is kept for the next frame (see the module docstring, "a renewal that misleads")."""
+        self._installed_request_us = None if self.request is None else self.request.t_us
         self._install(keyframe, None if self.keyframe is None else (self.keyframe, self._baseline_rms))
 
     def _install(self, keyframe: Keyframe, replaced: tuple[Keyframe, float | None] | None) -> None:
@@ -334,7 +360,7 @@ class Tracker:
         self.motion.reset()
         self.motion.add_estimate(t_us, pose)
         self._history = deque([(t_us, pose)])
-        self._bounded_streak = 0
+        self._bounded_since_us = None
         self.exposure = (float(exposure[0]), float(exposure[1]))
         self._install(self.source(self.camera, pose, pyramid), None)  # no fall-back to a previous track's keyframe
         return self.keyframe
@@ -370,6 +396,7 @@ class Tracker:
         t0 = time.perf_counter()
         prediction = self.predict(t_us)
         pyramid = self.pyramid(image)
+        self._measure_renewal_lag(t_us)
         t1 = time.perf_counter()
         replaced, self._replaced = self._replaced, None
         out = self._accept(t_us, pyramid, prediction, self._align(t_us, pyramid, prediction), 0.0,
@@ -382,17 +409,18 @@ class Tracker:
         if not out.ok and replaced is not None:
             out = self._fall_back(t_us, pyramid, prediction, replaced, out)
         if out.ok:
-            self._bounded_streak = self._bounded_streak + 1 if out.bounded else 0
+            self._bounded_since_us = (self._bounded_since_us if self._bounded_since_us is not None else t_us) if out.bounded else None
         return replace(out, first_failures=first) if first else out  # a passing fit: nothing to record (every frame)
 
     def _bounded(self, t_us: int, pyramid: Pyramid, prediction: Prediction, failed: TrackResult) -> TrackResult:
         """The bounded alignment of a frame whose fit jumped from the prediction (and whose
         realignment, if any, failed too): aligned again from the prediction with its horizontal
         position as a prior of ``bounded_sigma_m`` and gated like a tracked frame; at most
-        ``max_bounded_frames`` in a row, and only when the prediction's position is the
+        ``max_bounded_s`` of bounded frames in a row, and only when the prediction's position is the
         autopilot's increments. ``failed`` otherwise or when it fails."""
         cfg = self.config
-        if (cfg.bounded_sigma_m <= 0 or self._bounded_streak >= cfg.max_bounded_frames
+        if (cfg.bounded_sigma_m <= 0
+                or (self._bounded_since_us is not None and t_us - self._bounded_since_us >= cfg.max_bounded_s * 1e6)
                 or prediction.translation != SOURCE_POSITION):  # only a prediction carried by the autopilot's increments
             return failed
         t0 = time.perf_counter()
@@ -511,12 +539,13 @@ class Tracker:
             self.exposure = result.exposure
             if self._baseline_rms is None:
                 self._baseline_rms = result.rms
-            if self.request is None and (renew or self._needs_renewal(result)):
+            ahead = None if self.request is not None else result.c2w if cfg.renew_inline else self._lead(t_us, result.c2w)
+            if ahead is not None and (renew or self._needs_renewal(result, ahead)):
                 if cfg.renew_inline:
                     self.set_keyframe(self.source(self.camera, result.c2w, pyramid))
                     renewed = True
                 else:
-                    self.request = KeyframeRequest(t_us, result.c2w, pyramid)
+                    self.request = KeyframeRequest(t_us, ahead, pyramid if ahead is result.c2w else self._guide_ahead(pyramid, result.c2w, ahead))
                     requested = True
         return TrackResult(t_us, not failures, failures, None if failures else result.c2w, result.c2w, prediction,
                            cov_cam, cov_map, result, renewed, requested, {**timings, "keyframe": time.perf_counter() - t1})
@@ -577,9 +606,36 @@ class Tracker:
         carried = [c for c in carried if c[2] is not None]
         return carried[medoid([c[2] for c in carried])] if carried else None
 
-    def _needs_renewal(self, result: AlignResult) -> bool:
+    def _measure_renewal_lag(self, t_us: int) -> None:
+        """Fold the lag of the keyframe installed since the last frame into the mean (the frame
+        at ``t_us`` is the first on it)."""
+        if self._installed_request_us is None:
+            return
+        lag = float(t_us - self._installed_request_us)
+        self._installed_request_us = None
+        if lag >= 0:
+            self._renewal_lag_us = lag if self._renewal_lag_us is None else self._renewal_lag_us + _LAG_WEIGHT * (lag - self._renewal_lag_us)
+
+    def _lead(self, t_us: int, c2w: np.ndarray) -> np.ndarray:
+        """``c2w`` at ``t_us`` carried a renewal lag ahead by the autopilot's increments (see
+        "leading the renewals"); ``c2w`` itself before a lag is known or without the increments."""
+        if self._renewal_lag_us is None or self.config.renew_lead_max_s <= 0:
+            return c2w
+        lead_us = int(min(self._renewal_lag_us, self.config.renew_lead_max_s * 1e6))
+        ahead = self.motion.carry(t_us, c2w, t_us + lead_us, self.motion.extrapolate_us + lead_us)
+        return c2w if ahead is None else ahead
+
+    def _guide_ahead(self, pyramid: Pyramid, c2w: np.ndarray, ahead: np.ndarray) -> Pyramid:
+        """The frame's ``pyramid`` (seen from ``c2w``) reprojected to ``ahead`` over the plane at the
+        keyframe's median depth: the guide of a keyframe rendered there (see "leading the renewals")."""
+        depth = float(np.median(-self.keyframe.levels[0].points[:, 2]))
+        return reproject_guide(pyramid, self.camera, c2w, ahead, depth)
+
+    def _needs_renewal(self, result: AlignResult, ahead: np.ndarray) -> bool:
+        """Whether the keyframe is due: ``ahead`` (the accepted pose, or where it will be when a
+        render requested now arrives) has left it, or ``result``'s fit has degraded."""
         cfg = self.config
-        moved_m, turned_deg = pose_difference(result.c2w, self.keyframe.c2w)
+        moved_m, turned_deg = pose_difference(ahead, self.keyframe.c2w)
         return (moved_m > cfg.renew_translation_m or turned_deg > cfg.renew_rotation_deg
                 or result.rms > cfg.renew_rms_growth * max(self._baseline_rms, _RMS_FLOOR)
                 or result.valid_fraction < cfg.renew_visible_fraction)

@@ -21,7 +21,7 @@ from latitude_edge.pipeline.map_view import MapView
 from latitude_edge.pipeline.options import parse_options
 from latitude_edge.tracking import render_keyframe, Tracker
 from latitude_edge.tracking.tracker import pose_difference
-from latitude_edge.benchmark.autopilot_feed import TrackAutopilot
+from latitude_edge.benchmark.autopilot_feed import TrackAutopilot, AutopilotNoise
 torch.set_num_threads(1)
 a = dict(x.split("=", 1) for x in sys.argv[1:])
 t0, t1 = float(a.get("t0", 40)), float(a.get("t1", 50))
@@ -74,12 +74,13 @@ def source(camera, pose, guide):
     tiles = view.tiles_near(camera, pose, tc.renew_translation_m)
     _, rend = view.renderers(tiles)
     return render_keyframe(rend, camera, pose, guide, appearance, tc.keyframe)
-ap = TrackAutopilot(np.asarray(cfg.geo_reference.r_ned_drb), np.asarray(cfg.mount.r_body_camera)).simulate(truths, times, seed)
+noise = AutopilotNoise(**json.loads(a.get("noise", "{}")))
+ap = TrackAutopilot(np.asarray(cfg.geo_reference.r_ned_drb), np.asarray(cfg.mount.r_body_camera), noise).simulate(truths, times, seed)
 tracker = Tracker(cam, source, tc, TrackAutopilot(np.asarray(cfg.geo_reference.r_ned_drb), np.asarray(cfg.mount.r_body_camera)).motion_model())
 ap.feed(tracker.motion, 0)
 tracker.start(times[0], imgs[str(ticks[0])], truths[0])
 pending = None  # (install at frame index, keyframe)
-errs, streak, streaks, fails, ev = [], 0, [], 0, {"R": 0, "B": 0, "X": 0}
+errs, tilts, loose, streak, streaks, fails, ev = [], [], [], 0, [], 0, {"R": 0, "B": 0, "X": 0}
 tw = time.perf_counter()
 for i in range(1, len(ticks)):
     ap.feed(tracker.motion, i)
@@ -105,6 +106,18 @@ for i in range(1, len(ticks)):
     for c in tag: ev[c] += 1
     if out.ok:
         errs.append(e); streak = 0
+        # tilt in the camera axes (small-angle rotation vectors, deg): the fit's, the autopilot's and the truth's down
+        down_map = tracker.motion.r_ned_drb[2]
+        fit_d, true_d, ap_d = out.candidate_c2w[:, :3].T @ down_map, truths[i][:, :3].T @ down_map, tracker.motion.gravity_camera(times[i])
+        ap_d = ap_d / np.linalg.norm(ap_d)
+        tilts.append(np.degrees([np.cross(ap_d, fit_d), np.cross(true_d, fit_d), np.cross(true_d, ap_d)]))
+        if float(a.get("loose", 0)) > 0:  # the same frame re-aligned from the fit with a loose tilt prior and no rotation prior
+            from latitude_edge.tracking.aligner import align as _align, GravityPrior as _G
+            from latitude_edge.tracking.motion_model import Prediction as _P, SOURCE_POSITION as _SP
+            g = _G(ap_d, down_map, np.radians(float(a["loose"])), tc.covariance_inflation)
+            lr = _align(tracker.keyframe, tracker.pyramid(imgs[str(ticks[i])]), cam, out.candidate_c2w, tracker.exposure, tc.align, g, None,
+                        tracker._height_prior(times[i], _P(times[i], out.candidate_c2w, "hold", _SP)))
+            loose.append(np.degrees(np.cross(true_d, lr.c2w[:, :3].T @ down_map)).tolist() + [pose_difference(lr.c2w, truths[i])[0]])
     else:
         fails += 1; streak += 1
         if streak == 3: streaks.append(round(ticks[i] / 15, 2))
@@ -113,4 +126,7 @@ for i in range(1, len(ticks)):
 errs = np.array(errs)
 print(json.dumps({"window": [t0, t1], "lag": lag, "seed": seed, "over": over, "frames": len(ticks) - 1, "fails": fails,
                   "gaps3": streaks, "err_mean": round(float(errs.mean()), 3), "err_p95": round(float(np.percentile(errs, 95)), 3),
-                  "err_max": round(float(errs.max()), 3), "events": ev, "wall_s": round(time.perf_counter() - tw, 1)}))
+                  "err_max": round(float(errs.max()), 3), "events": ev,
+                  "tilt_deg": {k: np.round(np.mean(tilts, axis=0)[j], 4).tolist() for j, k in enumerate(("fit-ap", "fit-truth", "ap-truth"))},
+                  **({"loose": np.round(np.mean(loose, axis=0), 4).tolist(), "loose_std": np.round(np.std(loose, axis=0), 4).tolist()} if loose else {}),
+                  "wall_s": round(time.perf_counter() - tw, 1)}))
