@@ -172,25 +172,26 @@ def reproject_guide(guide: Pyramid, camera: PinholeCamera, c2w_frame: np.ndarray
     look from ``c2w_view`` (3, 4): a guide for a keyframe rendered ahead of the frame.
 
     The scene is taken as the plane ``depth_m`` metres in front of the view (along its optical
-    axis): a nadir camera over a city sees mostly ground, and the guide only picks where the
-    texture is. Lens distortion is ignored. Pixels the frame did not see repeat its border
-    (they add no gradient across it); the pyramid has ``guide``'s levels and size.
+    axis), so the two images are related by that plane's homography: a nadir camera over a city
+    sees mostly ground, and the guide only picks where the texture is. Meant for small moves
+    (the plane in front of both cameras); lens distortion is ignored. Pixels the frame did not
+    see repeat its border (they add no gradient across it); the pyramid has ``guide``'s levels
+    and size.
     """
     if not (np.isfinite(depth_m) and depth_m > 0):
         raise ValueError(f"guide reprojection depth_m: expected a positive number of metres, got {depth_m!r}")
-    w, h = guide.size
-    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    view = np.stack([(u - camera.cx) / camera.fx * depth_m, -(v - camera.cy) / camera.fy * depth_m,
-                     np.full_like(u, -depth_m)], -1)  # camera axes x right, y up, z back
+    fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
+    unproject = np.array([[1 / fx, 0, -cx / fx], [0, -1 / fy, cy / fy], [0, 0, -1.0]])  # pixel -> ray at unit depth (x right, y up, z back)
+    project = np.array([[fx, 0, -cx], [0, -fy, -cy], [0, 0, -1.0]])  # camera point -> homogeneous pixel
     frame_r, view_r = np.asarray(c2w_frame)[:, :3], np.asarray(c2w_view)[:, :3]
-    shift = view_r.T @ (np.asarray(c2w_view)[:, 3] - np.asarray(c2w_frame)[:, 3])  # view centre in the view's axes, from the frame's
-    p = (view + shift) @ (frame_r.T @ view_r).T  # the points in the frame's camera axes
-    ahead = -p[..., 2]
-    ahead = np.where(ahead > 1e-6, ahead, np.nan)  # behind the frame: no lookup
-    map_u = (camera.cx + camera.fx * p[..., 0] / ahead - 0.5).astype(np.float32)
-    map_v = (camera.cy - camera.fy * p[..., 1] / ahead - 0.5).astype(np.float32)
-    map_u, map_v = np.nan_to_num(map_u, nan=-1.0), np.nan_to_num(map_v, nan=-1.0)
-    warped = cv2.remap(guide.levels[0].intensity, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    shift = view_r.T @ (np.asarray(c2w_view)[:, 3] - np.asarray(c2w_frame)[:, 3])  # the view's centre from the frame's, view axes
+    plane = np.eye(3) + np.outer(shift, [0.0, 0.0, -1.0 / depth_m])  # p + shift for the view's points on the plane z = -depth
+    view_to_frame = project @ frame_r.T @ view_r @ plane @ unproject
+    centres = np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1.0]])  # OpenCV pixel centres at integers, ours at +0.5
+    h = np.linalg.inv(centres) @ view_to_frame @ centres
+    w, height = guide.size
+    warped = cv2.warpPerspective(guide.levels[0].intensity, h, (w, height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_REPLICATE)
     return Pyramid.build(warped, len(guide.levels), "reprojected guide")
 
 
