@@ -266,6 +266,26 @@ def test_carry_uses_the_autopilot_increments_alone():
     assert model.last is None  # carrying touches no estimate
 
 
+def test_carry_ahead_follows_the_newest_rates_within_the_window_asked_for():
+    """Samples up to 1 s (yaw rate 0.2 rad/s, velocity 4 m/s north): a pose carried 0.6 s past the
+    newest one moves 2.4 m north and turns 0.12 rad about down when the window covers it, and is
+    not carried with the model's default 0.3 s window."""
+    model = MotionModel(r_body_camera=R_BODY_CAMERA)
+    start = constant_velocity(0)
+    roll, pitch, yaw = _ned_body(start)
+    for k in range(11):
+        t = k * 100_000
+        model.add_attitude(t, roll, pitch, yaw + 0.02 * (k - 10), yaw_rate=0.2)  # at 1 s, the pose carried's heading
+        model.add_local_position(t, 0.4 * k, 0.0, 0.0, velocity=(4.0, 0.0, 0.0))
+    assert model.carry(1_000_000, start, 1_600_000) is None
+    ahead = model.carry(1_000_000, start, 1_600_000, extrapolate_us=600_000)
+    np.testing.assert_allclose(R_NED_DRB_SOUTH_BACK @ (ahead[:, 3] - start[:, 3]), [2.4, 0.0, 0.0], atol=1e-9)
+    turn = R_NED_DRB_SOUTH_BACK @ ahead[:, :3] @ start[:, :3].T @ R_NED_DRB_SOUTH_BACK.T  # NED frame
+    assert abs(np.arctan2(turn[1, 0], turn[0, 0]) - 0.12) < 1e-6 and abs(turn[2, 2] - 1.0) < 1e-9
+    with pytest.raises(ValueError, match="extrapolate_us"):
+        model.carry(1_000_000, start, 1_600_000, extrapolate_us=-1)
+
+
 def test_the_autopilots_absolute_pose_through_the_mount():
     model = MotionModel(r_body_camera=R_BODY_CAMERA)
     assert model.autopilot_c2w(1_000_000) is None  # no samples
