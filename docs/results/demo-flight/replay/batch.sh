@@ -1,12 +1,13 @@
 #!/bin/bash
 # usage: batch.sh LABEL 'TRACKER_JSON' [lags] [seeds]: the five windows x lags x seeds on 2 processes, and a summary.
+# Environment: NOISE='{...}' (autopilot error overrides), PATCHES=N (keyframe patches, default 28), EXTRA='k=v ...' (more replay.py arguments).
 # The appearance file must exist first: replay.py t0=78 t1=90 app_file=/tmp/latitude-replay/app_78.npy makes it.
 label=$1; over=$2; lags=${3:-"7 14"}; seeds=${4:-"0 1"}
 out=/tmp/latitude-replay/b_$label; mkdir -p $out; rm -f $out/*.json
 jobs=()
 for w in "38 50" "78 90" "98 108" "124 140" "144 158"; do for l in $lags; do for s in $seeds; do jobs+=("$w $l $s"); done; done; done
-run() { set -- $1; cd "$ROOT" && .venv/bin/python docs/results/demo-flight/replay/replay.py t0=$1 t1=$2 lag=$3 seed=$4 tracker="$OVER" noise="$NOISE" 2>&1 | tail -1 > $OUT/$1_$3_$4.json; }
-NOISE=${NOISE:-"{}"}; export -f run; export NOISE OVER="$over" OUT=$out ROOT="$(cd "$(dirname "$0")/../../../.." && pwd)"
+run() { set -- $1; cd "$ROOT" && .venv/bin/python docs/results/demo-flight/replay/replay.py t0=$1 t1=$2 lag=$3 seed=$4 tracker="$OVER" noise="$NOISE" patches="$PATCHES" $EXTRA 2>&1 | tail -1 > $OUT/$1_$3_$4.json; }
+NOISE=${NOISE:-"{}"}; PATCHES=${PATCHES:-28}; export -f run; export NOISE PATCHES EXTRA OVER="$over" OUT=$out ROOT="$(cd "$(dirname "$0")/../../../.." && pwd)"
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} bash -c 'run "{}"'
 python3 - "$out" "$label" <<'PY'
 import json, glob, sys
