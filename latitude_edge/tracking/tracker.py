@@ -125,11 +125,11 @@ frame, renders ahead: the request's pose is the accepted pose carried by the inc
 lag ahead (:meth:`MotionModel.carry`, following the newest velocity and yaw rate), at most
 ``renew_lead_max_s``, and the translation and rotation renewal rules test that carried pose, so
 a keyframe stays within ``renew_translation_m`` of the vehicle over its life instead of
-``renew_translation_m`` plus twice the lag's flight, for the same number of renders. Its guide is the frame reprojected to that
-pose over the plane at the keyframe's median depth (:func:`~.keyframe.reproject_guide`): patches
-picked on the frame itself would lie where the texture was, not where it will be (an offline
-replay of the demo video with a 1 s lag tracked at 0.34 m mean that way, against 0.13 m for a
-keyframe at the requesting pose).
+``renew_translation_m`` plus twice the lag's flight, for the same number of renders. Its guide
+is the frame reprojected to that pose over the plane at the keyframe's median depth
+(:func:`~.keyframe.reproject_guide`): patches picked on the frame itself would lie where the
+texture was, not where it will be (an offline replay of the demo video with a 1 s lag tracked
+at 0.34 m mean that way, against 0.13 m for a keyframe at the requesting pose).
 """
 
 from __future__ import annotations
@@ -539,14 +539,16 @@ class Tracker:
             self.exposure = result.exposure
             if self._baseline_rms is None:
                 self._baseline_rms = result.rms
-            ahead = None if self.request is not None else result.c2w if cfg.renew_inline else self._lead(t_us, result.c2w)
-            if ahead is not None and (renew or self._needs_renewal(result, ahead)):
-                if cfg.renew_inline:
-                    self.set_keyframe(self.source(self.camera, result.c2w, pyramid))
-                    renewed = True
-                else:
-                    self.request = KeyframeRequest(t_us, ahead, pyramid if ahead is result.c2w else self._guide_ahead(pyramid, result.c2w, ahead))
-                    requested = True
+            if self.request is None:
+                ahead = result.c2w if cfg.renew_inline else self._lead(t_us, result.c2w)
+                if renew or self._needs_renewal(result, ahead):
+                    if cfg.renew_inline:
+                        self.set_keyframe(self.source(self.camera, result.c2w, pyramid))
+                        renewed = True
+                    else:
+                        guide = pyramid if ahead is result.c2w else self._guide_ahead(pyramid, result.c2w, ahead)
+                        self.request = KeyframeRequest(t_us, ahead, guide)
+                        requested = True
         return TrackResult(t_us, not failures, failures, None if failures else result.c2w, result.c2w, prediction,
                            cov_cam, cov_map, result, renewed, requested, {**timings, "keyframe": time.perf_counter() - t1})
 
