@@ -84,10 +84,11 @@ def test_keyframe_renewal_can_be_left_to_the_caller():
 def test_renewals_are_rendered_ahead_by_the_measured_renewal_lag():
     """Keyframes rendered elsewhere arrive a renewal lag after their request. The first request
     (no lag measured yet) is at the accepted pose with the frame as its guide; its keyframe is
-    installed two frames later, so the next request is carried 0.2 s ahead by the autopilot's
-    increments (to frame 5's pose, from frame 3's), with the frame reprojected there as its
-    guide (closer to frame 5's image than frame 3's own); without the increments, or with
-    ``renew_lead_max_s = 0``, it stays at the accepted pose."""
+    installed before frame 3 (a lag of 0.2 s, which ``set_keyframe`` returns), so the next
+    request is carried 0.2 s ahead by the autopilot's increments (to frame 5's pose, from frame
+    3's), with the frame reprojected there as its guide (closer to frame 5's image than frame 3's
+    own); without the increments, or with ``renew_lead_max_s = 0``, it stays at the accepted
+    pose. A keyframe installed without a time, or with no request pending, measures no lag."""
     config = replace(CONFIG, renew_translation_m=0.5, renew_inline=False)
     tracker = _tracker_with_autopilot(config)
     for k in (5, 6):
@@ -98,7 +99,9 @@ def test_renewals_are_rendered_ahead_by_the_measured_renewal_lag():
     assert np.array_equal(request.c2w, first.c2w)
     assert np.array_equal(request.guide.levels[0].intensity, tracker.pyramid(frame(1)[0]).levels[0].intensity)
     assert tracker.track(2 * FRAME_US, frame(2)[0]).ok
-    tracker.set_keyframe(tracker.source(CAMERA, request.c2w, request.guide))
+    with pytest.raises(ValueError, match="keyframe t_us"):
+        tracker.set_keyframe(tracker.keyframe, 0)
+    assert tracker.set_keyframe(tracker.source(CAMERA, request.c2w, request.guide), 3 * FRAME_US) == pytest.approx(0.2)
     third = tracker.track(3 * FRAME_US, frame(3)[0])
     assert third.ok and third.keyframe_requested
     ahead = tracker.request
@@ -110,7 +113,8 @@ def test_renewals_are_rendered_ahead_by_the_measured_renewal_lag():
         return float(np.abs(image[inner] - tracker.pyramid(frame(k)[0]).levels[0].intensity[inner]).mean())
 
     assert mismatch(ahead.guide.levels[0].intensity, 5) < 0.8 * mismatch(tracker.pyramid(frame(3)[0]).levels[0].intensity, 5)
-    tracker.set_keyframe(tracker.source(CAMERA, ahead.c2w, ahead.guide))
+    assert tracker.set_keyframe(tracker.source(CAMERA, ahead.c2w, ahead.guide)) is None
+    assert tracker.set_keyframe(tracker.keyframe, 4 * FRAME_US) is None  # no request pending
     assert tracker.track(4 * FRAME_US, frame(4)[0]).ok
 
     for other in (_tracker(config), _tracker_with_autopilot(replace(config, renew_lead_max_s=0.0))):
@@ -119,7 +123,7 @@ def test_renewals_are_rendered_ahead_by_the_measured_renewal_lag():
             out = other.track(k * FRAME_US, frame(k)[0])
             assert out.ok
             if k == 2:
-                other.set_keyframe(other.source(CAMERA, req.c2w, req.guide))
+                other.set_keyframe(other.source(CAMERA, req.c2w, req.guide), 3 * FRAME_US)
             req = other.request
         assert np.array_equal(req.c2w, out.c2w)
 

@@ -305,11 +305,12 @@ class PipelineLocaliser:
             self._tracker.request = None
             return
         if keyframe is not None:
-            self._tracker.set_keyframe(keyframe)
+            lag_s = self._tracker.set_keyframe(keyframe, now_us)  # the tracker leads its renewals by this lag
             self._replaced_from_us, self._keyframe_from_us = self._keyframe_from_us, self._renewal_requested_us
             self._count("keyframes_renewed")
-            with self._counters_lock:
-                self._renewal_lags_s.append(max(now_us - self._renewal_requested_us, 0) * 1e-6)
+            if lag_s is not None:
+                with self._counters_lock:
+                    self._renewal_lags_s.append(lag_s)
 
     def _acquire(self, frame: Frame, control: ProcessControl, t0: float) -> LocalisationResult | None:
         progress = _poller(control)

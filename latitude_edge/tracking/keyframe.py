@@ -183,8 +183,9 @@ def reproject_guide(guide: Pyramid, camera: PinholeCamera, c2w_frame: np.ndarray
     fx, fy, cx, cy = camera.fx, camera.fy, camera.cx, camera.cy
     unproject = np.array([[1 / fx, 0, -cx / fx], [0, -1 / fy, cy / fy], [0, 0, -1.0]])  # pixel -> ray at unit depth (x right, y up, z back)
     project = np.array([[fx, 0, -cx], [0, -fy, -cy], [0, 0, -1.0]])  # camera point -> homogeneous pixel
-    frame_r, view_r = np.asarray(c2w_frame)[:, :3], np.asarray(c2w_view)[:, :3]
-    shift = view_r.T @ (np.asarray(c2w_view)[:, 3] - np.asarray(c2w_frame)[:, 3])  # the view's centre from the frame's, view axes
+    frame, view = np.asarray(c2w_frame, dtype=np.float64), np.asarray(c2w_view, dtype=np.float64)
+    frame_r, view_r = frame[:, :3], view[:, :3]
+    shift = view_r.T @ (view[:, 3] - frame[:, 3])  # the view's centre from the frame's, view axes
     plane = np.eye(3) + np.outer(shift, [0.0, 0.0, -1.0 / depth_m])  # p + shift for the view's points on the plane z = -depth
     view_to_frame = project @ frame_r.T @ view_r @ plane @ unproject
     centres = np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1.0]])  # OpenCV pixel centres at integers, ours at +0.5

@@ -120,7 +120,7 @@ Leading the renewals: a keyframe rendered elsewhere arrives a *renewal lag* afte
 at the request's pose is 3-6 m behind when installed, and on a 4 m renewal rule 7-10 m behind
 when replaced; the gain fades with that distance and the fits find wrong minima (demo flights s9-f1 at
 136 s, s9-f2 at 124 and 148 s). So the tracker measures the lag (the time from a request to the
-first frame tracked on its keyframe, averaged) and, when the autopilot's increments cover the
+first frame tracked on its keyframe, given to :meth:`Tracker.set_keyframe`, averaged) and, when the autopilot's increments cover the
 frame, renders ahead: the request's pose is the accepted pose carried by the increments that
 lag ahead (:meth:`MotionModel.carry`, following the newest velocity and yaw rate), at most
 ``renew_lead_max_s``, and the translation and rotation renewal rules test that carried pose, so
@@ -324,7 +324,6 @@ class Tracker:
         self._history: deque[tuple[int, np.ndarray]] = deque()  # accepted (t_us, c2w) of the odometry window
         self._bounded_since_us: int | None = None  # the first of the bounded frames accepted since the last free one
         self._renewal_lag_us: float | None = None  # mean time from a request to the first frame on its keyframe
-        self._installed_request_us: int | None = None  # the request time of a keyframe no frame has used yet
 
     @property
     def active(self) -> bool:
@@ -338,11 +337,23 @@ class Tracker:
             raise ValueError(f"frame: expected a {self.camera.width}x{self.camera.height} image, got shape {shape}")
         return Pyramid.build(image, self.config.keyframe.levels, "frame")
 
-    def set_keyframe(self, keyframe: Keyframe) -> None:
+    def set_keyframe(self, keyframe: Keyframe, t_us: int | None = None) -> float | None:
         """Install a keyframe (e.g. rendered for :attr:`request`); clears the request. The one it
-        replaces is kept for the next frame (see the module docstring, "a renewal that misleads")."""
-        self._installed_request_us = None if self.request is None else self.request.t_us
+        replaces is kept for the next frame (see the module docstring, "a renewal that misleads").
+        ``t_us``: the capture time of the first frame to be tracked on it. Given while a request is
+        pending, the keyframe is taken as that request's: its renewal lag (``t_us`` minus the
+        request's) joins the running mean the renewals are led by ("leading the renewals") and is
+        returned, in seconds; otherwise ``None``."""
+        lag_s = None
+        if t_us is not None and self.request is not None:
+            lag_us = t_us - self.request.t_us
+            if lag_us < 0:
+                raise ValueError(f"keyframe t_us: expected a time after the request's ({self.request.t_us}), got {t_us}")
+            mean = self._renewal_lag_us
+            self._renewal_lag_us = float(lag_us) if mean is None else mean + _LAG_WEIGHT * (lag_us - mean)
+            lag_s = lag_us * 1e-6
         self._install(keyframe, None if self.keyframe is None else (self.keyframe, self._baseline_rms))
+        return lag_s
 
     def _install(self, keyframe: Keyframe, replaced: tuple[Keyframe, float | None] | None) -> None:
         """Install ``keyframe`` with ``replaced`` as the next frame's fall-back (``None``: none)."""
@@ -396,7 +407,6 @@ class Tracker:
         t0 = time.perf_counter()
         prediction = self.predict(t_us)
         pyramid = self.pyramid(image)
-        self._measure_renewal_lag(t_us)
         t1 = time.perf_counter()
         replaced, self._replaced = self._replaced, None
         out = self._accept(t_us, pyramid, prediction, self._align(t_us, pyramid, prediction), 0.0,
@@ -608,22 +618,13 @@ class Tracker:
         carried = [c for c in carried if c[2] is not None]
         return carried[medoid([c[2] for c in carried])] if carried else None
 
-    def _measure_renewal_lag(self, t_us: int) -> None:
-        """Fold the lag of the keyframe installed since the last frame into the mean (the frame
-        at ``t_us`` is the first on it)."""
-        if self._installed_request_us is None:
-            return
-        lag = float(t_us - self._installed_request_us)
-        self._installed_request_us = None
-        if lag >= 0:
-            self._renewal_lag_us = lag if self._renewal_lag_us is None else self._renewal_lag_us + _LAG_WEIGHT * (lag - self._renewal_lag_us)
-
     def _lead(self, t_us: int, c2w: np.ndarray) -> np.ndarray:
         """``c2w`` at ``t_us`` carried a renewal lag ahead by the autopilot's increments (see
         "leading the renewals"); ``c2w`` itself before a lag is known or without the increments."""
         if self._renewal_lag_us is None or self.config.renew_lead_max_s <= 0:
             return c2w
         lead_us = int(min(self._renewal_lag_us, self.config.renew_lead_max_s * 1e6))
+        # The newest samples may already trail t_us by up to the model's own window; the lead comes on top.
         ahead = self.motion.carry(t_us, c2w, t_us + lead_us, self.motion.extrapolate_us + lead_us)
         return c2w if ahead is None else ahead
 

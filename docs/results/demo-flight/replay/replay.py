@@ -20,6 +20,8 @@ from latitude_edge.maps.tile_pack import TileStore
 from latitude_edge.pipeline.map_view import MapView
 from latitude_edge.pipeline.options import parse_options
 from latitude_edge.tracking import render_keyframe, Tracker
+from latitude_edge.tracking.aligner import GravityPrior, align
+from latitude_edge.tracking.motion_model import SOURCE_ATTITUDE, SOURCE_HOLD, SOURCE_POSITION, Prediction
 from latitude_edge.tracking.tracker import pose_difference
 from latitude_edge.benchmark.autopilot_feed import TrackAutopilot, AutopilotNoise
 torch.set_num_threads(1)
@@ -86,14 +88,11 @@ for i in range(1, len(ticks)):
     ap.feed(tracker.motion, i)
     if pending is not None and i >= pending[0]:
         prev_kf = tracker.keyframe
-        tracker.set_keyframe(pending[1])
+        tracker.set_keyframe(pending[1], times[i])
         if int(a.get("diag", 0)):
-            from latitude_edge.tracking.aligner import align as _align
-            from latitude_edge.tracking import gravity_prior as _gp
             kf = pending[1]; j = pending[2]
             pyr = tracker.pyramid(imgs[str(ticks[i])])
-            from latitude_edge.tracking.motion_model import Prediction as _P, SOURCE_ATTITUDE as _SA, SOURCE_POSITION as _SP
-            r_truth = tracker._align(times[i], pyr, _P(times[i], truths[i], _SA, _SP))
+            r_truth = tracker._align(times[i], pyr, Prediction(times[i], truths[i], SOURCE_ATTITUDE, SOURCE_POSITION))
             print(f"   install at {ticks[i]/15:.2f}: kf pose err {pose_difference(kf.c2w, truths[j])[0]:.2f} m (req {ticks[j]/15:.2f}); align from truth -> err {pose_difference(r_truth.c2w, truths[i])[0]:.2f} rms {r_truth.rms:.3f} g {r_truth.exposure[0]:.2f}")
         pending = None
     out = tracker.track(times[i], imgs[str(ticks[i])])
@@ -113,9 +112,8 @@ for i in range(1, len(ticks)):
         ap_d = ap_d / np.linalg.norm(ap_d)
         tilts.append(np.degrees([np.cross(ap_d, fit_d), np.cross(true_d, fit_d), np.cross(true_d, ap_d)]))
         if int(a.get("pair", 0)) and prev_kf is not None:  # the frame aligned to the keyframe before too, the two fused
-            from latitude_edge.tracking.motion_model import Prediction as _P2, SOURCE_POSITION as _SP2, SOURCE_ATTITUDE as _SA2
             keep = tracker.keyframe; tracker.keyframe = prev_kf
-            r2 = tracker._align(times[i], tracker.pyramid(imgs[str(ticks[i])]), _P2(times[i], out.candidate_c2w, _SA2, _SP2))
+            r2 = tracker._align(times[i], tracker.pyramid(imgs[str(ticks[i])]), Prediction(times[i], out.candidate_c2w, SOURCE_ATTITUDE, SOURCE_POSITION))
             tracker.keyframe = keep
             if r2.rms <= tc.max_rms and r2.inlier_fraction >= tc.min_inlier_fraction and pose_difference(r2.c2w, out.candidate_c2w)[0] < 0.75:
                 fused = out.candidate_c2w.copy(); fused[:, 3] = 0.5 * (out.candidate_c2w[:, 3] + r2.c2w[:, 3])
@@ -123,11 +121,9 @@ for i in range(1, len(ticks)):
             else:
                 pairs.append((e, np.nan, e))
         if float(a.get("loose", 0)) > 0:  # the same frame re-aligned from the fit with a loose tilt prior and no rotation prior
-            from latitude_edge.tracking.aligner import align as _align, GravityPrior as _G
-            from latitude_edge.tracking.motion_model import Prediction as _P, SOURCE_POSITION as _SP
-            g = _G(ap_d, down_map, np.radians(float(a["loose"])), tc.covariance_inflation)
-            lr = _align(tracker.keyframe, tracker.pyramid(imgs[str(ticks[i])]), cam, out.candidate_c2w, tracker.exposure, tc.align, g, None,
-                        tracker._height_prior(times[i], _P(times[i], out.candidate_c2w, "hold", _SP)))
+            g = GravityPrior(ap_d, down_map, np.radians(float(a["loose"])), tc.covariance_inflation)
+            lr = align(tracker.keyframe, tracker.pyramid(imgs[str(ticks[i])]), cam, out.candidate_c2w, tracker.exposure, tc.align, g, None,
+                       tracker._height_prior(times[i], Prediction(times[i], out.candidate_c2w, SOURCE_HOLD, SOURCE_POSITION)))
             loose.append(np.degrees(np.cross(true_d, lr.c2w[:, :3].T @ down_map)).tolist() + [pose_difference(lr.c2w, truths[i])[0]])
     else:
         fails += 1; streak += 1
