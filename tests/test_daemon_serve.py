@@ -130,6 +130,7 @@ def test_systemd_unit() -> None:
     assert service["User"] not in ("", "root") and service["Group"] not in ("", "root")
     assert service["ExecStart"].endswith("latitude-edge serve --config /etc/latitude-edge/latitude-edge.toml")
     assert float(service["TimeoutStopSec"]) >= 2 and service["NoNewPrivileges"] == "yes"
+    assert int(service["CPUWeight"]) > 100 and int(service["Nice"]) < 0  # ahead of default services under contention
     assert unit["Install"]["WantedBy"] == "multi-user.target"
     # Environment= repeats (configparser keeps the last one): read every line of it.
     lines = (ROOT / "deploy" / "latitude-edge.service").read_text().splitlines()

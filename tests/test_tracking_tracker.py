@@ -366,6 +366,56 @@ def test_a_new_keyframe_that_misleads_the_first_frame_is_dropped(shift_m, dim, r
         assert tracker.keyframe.c2w is placed and not out.keyframe_requested
 
 
+@pytest.mark.parametrize("shift_m, used", [(0.4, True), (1.2, False)])
+def test_a_second_view_averages_the_fit_with_the_previous_keyframes(shift_m, used):
+    """A renewal rendered at frame 2 but placed ``shift_m`` sideways: frame 3's fit to it lands
+    that far off; its second view, the alignment to the keyframe that one replaced, lands on the
+    truth. Within ``second_view_gate_m`` the reported position is the two fits' mean and the
+    rotation the first fit's; beyond it, the first fit alone."""
+    config = replace(CONFIG, renew_inline=False, renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0,
+                     height_prior_m=50.0, second_view_gate_m=0.75)
+    tracker = _tracker_with_autopilot(config)
+    for k in (1, 2):
+        out = tracker.track(k * FRAME_US, frame(k)[0])
+        assert out.ok and out.second_view is None and not out.second_view_used  # one keyframe so far
+    tracker.set_keyframe(replace(ray_source(config.keyframe)(CAMERA, pose(2), tracker.pyramid(frame(2)[0])),
+                                 c2w=_sideways(pose(2), shift_m)))
+    out = tracker.track(3 * FRAME_US, frame(3)[0])
+    assert out.ok and out.second_view is not None and out.second_view_used is used, out.failures
+    assert abs(pose_difference(out.candidate_c2w, pose(3))[0] - shift_m) < 0.15
+    assert pose_difference(out.second_view.c2w, pose(3))[0] < 0.15
+    assert "second_view" in out.timings_s
+    if used:
+        assert np.allclose(out.c2w[:, 3], 0.5 * (out.candidate_c2w[:, 3] + out.second_view.c2w[:, 3]))
+        assert np.array_equal(out.c2w[:, :3], out.candidate_c2w[:, :3])
+        assert abs(pose_difference(out.c2w, pose(3))[0] - shift_m / 2) < 0.15
+        assert np.array_equal(tracker.motion.last[1], out.candidate_c2w)  # reported; the track goes on from the first fit
+    else:
+        assert np.array_equal(out.c2w, out.candidate_c2w)
+
+
+def test_no_second_view_when_off_or_after_a_dropped_keyframe():
+    off = _tracker_with_autopilot(replace(CONFIG, renew_inline=False))
+    assert off.track(FRAME_US, frame(1)[0]).ok
+    off.set_keyframe(ray_source(CONFIG.keyframe)(CAMERA, pose(1), off.pyramid(frame(1)[0])))
+    out = off.track(2 * FRAME_US, frame(2)[0])
+    assert out.ok and out.second_view is None and "second_view" not in out.timings_s
+    with pytest.raises(ValueError, match="second_view_gate_m"):
+        replace(CONFIG, second_view_gate_m=-0.5)
+    # A renewal that misleads frame 3 is dropped (see the test above): the keyframe it replaced is
+    # current again, and no second view remains.
+    config = replace(CONFIG, gate_translation_m=1.0, odometry_window_s=0.3, height_prior_m=50.0, renew_inline=False,
+                     renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0, second_view_gate_m=0.75)
+    tracker = _tracker_with_autopilot(config)
+    for k in (1, 2):
+        assert tracker.track(k * FRAME_US, frame(k)[0]).ok
+    tracker.set_keyframe(replace(ray_source(config.keyframe)(CAMERA, pose(2), tracker.pyramid(frame(2)[0])),
+                                 c2w=_sideways(pose(2), 1.5)))
+    assert tracker.track(3 * FRAME_US, frame(3)[0]).keyframe_rejected
+    out = tracker.track(4 * FRAME_US, frame(4)[0])
+    assert out.ok and out.second_view is None
+
+
 def test_a_frame_failing_on_the_new_and_the_replaced_keyframe_keeps_the_new_one():
     tracker = _tracker(replace(CONFIG, renew_inline=False))
     assert tracker.track(FRAME_US, frame(1)[0]).ok
@@ -475,3 +525,21 @@ def test_bounded_alignment_settings_are_checked():
         TrackerConfig(max_bounded_s=-1)
     with pytest.raises(ValueError, match="tracker.renew_lead_max_s"):
         TrackerConfig(renew_lead_max_s=float("nan"))
+
+
+def test_a_frame_too_far_from_its_keyframe_fails_as_stale():
+    """Renewals asked for but never installed (renders fallen behind): once the fit lies more
+    than ``max_keyframe_distance_m`` from the keyframe it was aligned to, the frame fails."""
+    config = replace(CONFIG, renew_inline=False, renew_translation_m=0.5, max_keyframe_distance_m=2.0)
+    tracker = _tracker(config)
+    outcomes = []
+    for k in range(1, 5):
+        out = tracker.track(k * FRAME_US, frame(k)[0])
+        outcomes.append((pose_difference(out.candidate_c2w, tracker.keyframe.c2w)[0], out))
+    assert any(d > 2.0 for d, _ in outcomes)
+    for distance, out in outcomes:
+        assert ("stale_keyframe" in out.failures) is (distance > 2.0), (distance, out.failures)
+        if distance <= 2.0:
+            assert out.ok and pose_difference(out.c2w, pose(round(out.t_us / FRAME_US)))[0] < 0.25
+    with pytest.raises(ValueError, match="max_keyframe_distance_m"):
+        replace(CONFIG, max_keyframe_distance_m=-1.0)

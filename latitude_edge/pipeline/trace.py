@@ -16,8 +16,9 @@ which may still refuse it, ``null`` for a failed frame; ``candidate`` the aligne
 ``sources`` (the prediction's translation and rotation sources), ``keyframe_rays`` and
 ``keyframe_age_ms`` (capture time since the frame that asked for the keyframe in use),
 ``rms``, ``inliers``, ``valid``, ``gain``, ``bias``, ``sigma_m`` / ``sigma_deg`` (largest
-standard deviation of position / rotation), ``iterations`` (per level, finest first) and
-``timings_ms``.
+standard deviation of position / rotation), ``iterations`` (per level, finest first),
+``timings_ms`` and ``second_view`` (``null`` when none was tried, else the alignment to the
+previous keyframe: its ``candidate`` pose, ``rms``, ``inliers`` and whether it was ``used``).
 """
 
 from __future__ import annotations
@@ -83,6 +84,9 @@ class FrameTrace:
             "valid": round(float(a.valid_fraction), 4), "gain": round(float(a.exposure[0]), 4),
             "bias": round(float(a.exposure[1]), 4), "sigma_m": sigma_m, "sigma_deg": sigma_deg,
             "iterations": list(a.iterations), "timings_ms": {k: round(v * 1e3, 2) for k, v in out.timings_s.items()},
+            "second_view": None if out.second_view is None else {
+                "candidate": pose_json(out.second_view.c2w), "rms": round(float(out.second_view.rms), 5),
+                "inliers": round(float(out.second_view.inlier_fraction), 4), "used": out.second_view_used},
         }
         line = json.dumps(record, separators=(",", ":")) + "\n"
         if self._bytes + len(line) > self._max_bytes:

@@ -19,6 +19,13 @@ Quality gate (any failing check fails the frame):
 - ``exposure``: gain ``a`` outside ``gain_range`` (a flat frame is explained by a -> 0);
 - ``prior``: the pose disagrees with the motion-model prediction by more than
   ``gate_translation_m`` / ``gate_rotation_deg`` (a jump is a relocalisation, not tracking);
+- ``stale_keyframe`` (``max_keyframe_distance_m`` > 0): the pose lies further than that from the
+  keyframe it was aligned to. Renewals keep keyframes within ``renew_translation_m`` plus a
+  renewal lag's flight (at most 11 m in the demo flights); when renders fall behind (a CPU
+  starved by another process: renewal lags of 2-8 s, keyframes 15-49 m behind), the fits to
+  the little overlap left were 0.8 m off on average with every other check passing, up to 4 m
+  after a relock into a wrong minimum that no fresh keyframe came to correct (demo flight
+  s11-hog2). Failing them sends the track to the relock, which renders inline;
 - ``odometry``: over the last ``odometry_window_s``, the track's motion disagrees with the
   autopilot's increments (the window's *reference* carried to the frame by
   :meth:`MotionModel.carry`) by more than ``odometry_gate_m`` plus ``odometry_gate_fraction`` of
@@ -130,6 +137,20 @@ is the frame reprojected to that pose over the plane at the keyframe's median de
 (:func:`~.keyframe.reproject_guide`): patches picked on the frame itself would lie where the
 texture was, not where it will be (an offline replay of the demo video with a 1 s lag tracked
 at 0.34 m mean that way, against 0.13 m for a keyframe at the requesting pose).
+
+A second view (``second_view_gate_m`` > 0): a keyframe renders its part of a blurry map with its
+own error, and every frame aligned to it shares that error for the keyframe's life. So a frame
+whose fit passed is aligned once more, from that fit, to the keyframe the current one replaced
+(rendered from elsewhere, its error partly independent), with the same priors; when that
+alignment passes the quality gates and lies within ``second_view_gate_m`` of the first, the
+accepted position is the mean of the two (the rotation is the first fit's: the attitude priors
+hold it) unless the mean fails the odometry gate. Equal weights, not the covariances: both
+covariances are optimistic by a similar factor and the two render errors are correlated. The
+mean is the pose the frame reports (``TrackResult.c2w``); the track itself (the motion model,
+the odometry window, the renewals) goes on from the first fit: fed back, the mean moved the
+predictions and renewals, and offline replays of the demo mission failed 18 frames (20 windows,
+0.220 m mean) where reporting it alone failed none and took the mean error from 0.208 to
+0.196 m. It costs a second alignment per frame.
 """
 
 from __future__ import annotations
@@ -199,6 +220,8 @@ class TrackerConfig:
     max_bounded_s: float = 0.2
     renew_inline: bool = True
     renew_lead_max_s: float = 1.0
+    second_view_gate_m: float = 0.0
+    max_keyframe_distance_m: float = 0.0
 
     def __post_init__(self) -> None:
         if len(self.align.iterations) != self.keyframe.levels:
@@ -219,7 +242,7 @@ class TrackerConfig:
             raise ValueError(f"tracker.min_points: expected an integer >= 1, got {self.min_points!r}")
         if isinstance(self.bounded_sigma_m, bool) or not (isinstance(self.bounded_sigma_m, (int, float)) and self.bounded_sigma_m >= 0):
             raise ValueError(f"tracker.bounded_sigma_m: expected a non-negative number (0: off), got {self.bounded_sigma_m!r}")
-        for name in ("relocate_radius_m", "renew_lead_max_s", "max_bounded_s"):
+        for name in ("relocate_radius_m", "renew_lead_max_s", "max_bounded_s", "second_view_gate_m", "max_keyframe_distance_m"):
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"tracker.{name}: expected a non-negative number, got {v!r}")
@@ -245,7 +268,9 @@ class TrackResult:
     one aligned to the keyframe it had replaced; ``bounded``: the pose is the bounded
     alignment's (see the module docstring); ``first_failures``: the gates the fit from the
     prediction failed (empty when it passed), whatever a realignment, bounded alignment or
-    fall-back made of the frame after it.
+    fall-back made of the frame after it. ``second_view``: the frame's alignment to the
+    keyframe before the current one, when one was tried (see "a second view"), and
+    ``second_view_used`` whether it passed and ``c2w`` is the two fits' mean position.
     """
 
     t_us: int
@@ -265,6 +290,8 @@ class TrackResult:
     keyframe_rejected: bool = False
     bounded: bool = False
     first_failures: tuple[str, ...] = ()
+    second_view: AlignResult | None = None
+    second_view_used: bool = False
 
 
 @dataclass(frozen=True)
@@ -321,6 +348,7 @@ class Tracker:
         self.exposure = (1.0, 0.0)
         self._baseline_rms: float | None = None
         self._replaced: tuple[Keyframe, float | None] | None = None  # the keyframe the last install replaced, for one frame
+        self._previous: Keyframe | None = None  # the keyframe the current one replaced, while it lasts: the second view
         self._history: deque[tuple[int, np.ndarray]] = deque()  # accepted (t_us, c2w) of the odometry window
         self._bounded_since_us: int | None = None  # the first of the bounded frames accepted since the last free one
         self._renewal_lag_us: float | None = None  # mean time from a request to the first frame on its keyframe
@@ -358,6 +386,7 @@ class Tracker:
     def _install(self, keyframe: Keyframe, replaced: tuple[Keyframe, float | None] | None) -> None:
         """Install ``keyframe`` with ``replaced`` as the next frame's fall-back (``None``: none)."""
         self._replaced = replaced
+        self._previous = None if replaced is None else replaced[0]
         self.keyframe = keyframe
         self.request = None
         self._baseline_rms = None
@@ -439,7 +468,7 @@ class Tracker:
         if self._verdict(t_us, result, prediction):
             return failed  # gated before _accept so that a failure leaves the state untouched
         out = self._accept(t_us, pyramid, prediction, result, 0.0, {**failed.timings_s, "bounded": time.perf_counter() - t0},
-                           renew=True)  # the keyframe offered a wrong minimum: renew it
+                           renew=True, second_view=False)  # the keyframe offered a wrong minimum: renew it
         return replace(out, bounded=True, realign_failures=failed.realign_failures)
 
     def _fall_back(self, t_us: int, pyramid: Pyramid, prediction: Prediction, replaced: tuple[Keyframe, float | None],
@@ -456,15 +485,37 @@ class Tracker:
         if not out.ok:
             self.keyframe, self._baseline_rms = new
             return failed
+        self._previous = None  # the dropped keyframe is no second view
         return replace(out, keyframe_rejected=True)
 
-    def _align(self, t_us: int, pyramid: Pyramid, prediction: Prediction, horizontal: HorizontalPrior | None = None) -> AlignResult:
-        """Align the frame to the keyframe from ``prediction`` with the tracking priors (and ``horizontal``)."""
+    def _align(self, t_us: int, pyramid: Pyramid, prediction: Prediction, horizontal: HorizontalPrior | None = None,
+               keyframe: Keyframe | None = None, exposure: tuple[float, float] | None = None) -> AlignResult:
+        """Align the frame to ``keyframe`` (default: the current one) from ``prediction`` and
+        ``exposure`` (default: the track's) with the tracking priors (and ``horizontal``)."""
         cfg = self.config
         rotation = (RotationPrior(prediction.c2w[:, :3], np.radians(cfg.rotation_prior_deg), cfg.covariance_inflation)
                     if prediction.rotation == SOURCE_ATTITUDE else None)
-        return align(self.keyframe, pyramid, self.camera, prediction.c2w, self.exposure, cfg.align,
+        return align(self.keyframe if keyframe is None else keyframe, pyramid, self.camera, prediction.c2w,
+                     self.exposure if exposure is None else exposure, cfg.align,
                      gravity_prior(self.motion, cfg, t_us), rotation, self._height_prior(t_us, prediction), horizontal)
+
+    def _second_view(self, t_us: int, pyramid: Pyramid, prediction: Prediction, result: AlignResult) -> tuple[np.ndarray, AlignResult | None]:
+        """The accepted pose of a frame whose fit ``result`` passed (see "a second view"): the
+        fits' mean position when the frame aligned to the previous keyframe from ``result`` passes
+        the quality gates and lies within ``second_view_gate_m`` of it, else ``result.c2w``; and
+        that second alignment (``None`` when none was tried)."""
+        cfg = self.config
+        previous = self._previous
+        if cfg.second_view_gate_m <= 0 or previous is None or previous is self.keyframe:
+            return result.c2w, None
+        start = Prediction(t_us, result.c2w, prediction.rotation, prediction.translation)
+        second = self._align(t_us, pyramid, start, keyframe=previous, exposure=result.exposure)
+        cov_cam = cfg.covariance_inflation * pose_covariance(second.hessian, second.residual_variance)
+        if self._gate(second, cov_cam, prediction, keyframe=previous) or pose_difference(second.c2w, result.c2w)[0] > cfg.second_view_gate_m:
+            return result.c2w, second
+        fused = result.c2w.copy()
+        fused[:, 3] = 0.5 * (result.c2w[:, 3] + second.c2w[:, 3])
+        return (result.c2w, second) if self._odometry_gate(t_us, fused) else (fused, second)
 
     def _realign(self, t_us: int, pyramid: Pyramid, failed: TrackResult) -> TrackResult:
         """The realignment of a frame that failed the prior or odometry gates only (see the
@@ -533,17 +584,25 @@ class Tracker:
         return [np.zeros(3)] + [g for g in grid if np.any(g != 0)]
 
     def _accept(self, t_us: int, pyramid: Pyramid, prediction: Prediction, result: AlignResult, search_m: float,
-                timings: dict[str, float], renew: bool = False) -> TrackResult:
+                timings: dict[str, float], renew: bool = False, second_view: bool = True) -> TrackResult:
         """Gate ``result`` for the frame at ``t_us`` (the prediction check widened by ``search_m``),
-        and on success take it as the new estimate and look after the keyframe (``renew``: ask
-        for a new one at the accepted pose whatever the renewal rules say)."""
+        and on success take it (with its ``second_view``, if any) as the new estimate and look
+        after the keyframe (``renew``: ask for a new one at the accepted pose whatever the
+        renewal rules say)."""
         cfg = self.config
         t1 = time.perf_counter()
         cov_cam = cfg.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
         cov_map = camera_to_map(cov_cam, result.c2w)
         failures = self._gate(result, cov_cam, prediction, search_m) + self._odometry_gate(t_us, result.c2w)
         renewed = requested = False
+        c2w, second = result.c2w, None
         if not failures:
+            if second_view:
+                t2 = time.perf_counter()
+                c2w, second = self._second_view(t_us, pyramid, prediction, result)
+                if second is not None:
+                    timings = {**timings, "second_view": time.perf_counter() - t2}
+                    t1 += timings["second_view"]  # "keyframe" is the upkeep alone
             self.motion.add_estimate(t_us, result.c2w)
             self._history.append((t_us, result.c2w))
             self.exposure = result.exposure
@@ -559,15 +618,18 @@ class Tracker:
                         guide = pyramid if ahead is result.c2w else self._guide_ahead(pyramid, result.c2w, ahead)
                         self.request = KeyframeRequest(t_us, ahead, guide)
                         requested = True
-        return TrackResult(t_us, not failures, failures, None if failures else result.c2w, result.c2w, prediction,
-                           cov_cam, cov_map, result, renewed, requested, {**timings, "keyframe": time.perf_counter() - t1})
+        return TrackResult(t_us, not failures, failures, None if failures else c2w, result.c2w, prediction,
+                           cov_cam, cov_map, result, renewed, requested, {**timings, "keyframe": time.perf_counter() - t1},
+                           second_view=second, second_view_used=second is not None and c2w is not result.c2w)
 
     def _verdict(self, t_us: int, result: AlignResult, prediction: Prediction) -> tuple[str, ...]:
         """The gates ``result`` would fail as the frame at ``t_us`` (:meth:`_accept`'s, without taking it)."""
         cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
         return self._gate(result, cov_cam, prediction) + self._odometry_gate(t_us, result.c2w)
 
-    def _gate(self, result: AlignResult, cov_cam: np.ndarray, prediction: Prediction, search_m: float = 0.0) -> tuple[str, ...]:
+    def _gate(self, result: AlignResult, cov_cam: np.ndarray, prediction: Prediction, search_m: float = 0.0,
+              keyframe: Keyframe | None = None) -> tuple[str, ...]:
+        """The quality gates ``result`` fails, aligned to ``keyframe`` (default: the current one)."""
         cfg = self.config
         failures = []
         if result.points < cfg.min_points:
@@ -586,6 +648,9 @@ class Tracker:
         moved_m, turned_deg = pose_difference(result.c2w, prediction.c2w)
         if moved_m > cfg.gate_translation_m + search_m or turned_deg > cfg.gate_rotation_deg:
             failures.append("prior")
+        reference = self.keyframe if keyframe is None else keyframe
+        if 0 < cfg.max_keyframe_distance_m < pose_difference(result.c2w, reference.c2w)[0]:
+            failures.append("stale_keyframe")
         return tuple(failures)
 
     def _odometry_gate(self, t_us: int, c2w: np.ndarray) -> tuple[str, ...]:

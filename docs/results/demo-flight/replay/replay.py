@@ -82,12 +82,11 @@ tracker = Tracker(cam, source, tc, TrackAutopilot(np.asarray(cfg.geo_reference.r
 ap.feed(tracker.motion, 0)
 tracker.start(times[0], imgs[str(ticks[0])], truths[0])
 pending = None  # (install at frame index, keyframe)
-errs, tilts, loose, pairs, prev_kf, streak, streaks, fails, ev = [], [], [], [], None, 0, [], 0, {"R": 0, "B": 0, "X": 0}
+errs, tilts, loose, streak, streaks, fails, ev = [], [], [], 0, [], 0, {"R": 0, "B": 0, "X": 0}
 tw = time.perf_counter()
 for i in range(1, len(ticks)):
     ap.feed(tracker.motion, i)
     if pending is not None and i >= pending[0]:
-        prev_kf = tracker.keyframe
         tracker.set_keyframe(pending[1], times[i])
         if int(a.get("diag", 0)):
             kf = pending[1]; j = pending[2]
@@ -100,7 +99,7 @@ for i in range(1, len(ticks)):
         req = tracker.request
         pending = (i + lag, source(cam, req.c2w, req.guide), i)
         # the daemon's worker clears the request when it installs; keep it set until then
-    e = pose_difference(out.candidate_c2w, truths[i])[0]
+    e = pose_difference(out.c2w if out.ok else out.candidate_c2w, truths[i])[0]  # the accepted pose (a second view may move it)
     ep = pose_difference(out.prediction.c2w, truths[i])[0]
     tag = ("R" if out.realigned else "") + ("B" if out.bounded else "") + ("X" if out.keyframe_rejected else "")
     for c in tag: ev[c] += 1
@@ -111,15 +110,6 @@ for i in range(1, len(ticks)):
         fit_d, true_d, ap_d = out.candidate_c2w[:, :3].T @ down_map, truths[i][:, :3].T @ down_map, tracker.motion.gravity_camera(times[i])
         ap_d = ap_d / np.linalg.norm(ap_d)
         tilts.append(np.degrees([np.cross(ap_d, fit_d), np.cross(true_d, fit_d), np.cross(true_d, ap_d)]))
-        if int(a.get("pair", 0)) and prev_kf is not None:  # the frame aligned to the keyframe before too, the two fused
-            keep = tracker.keyframe; tracker.keyframe = prev_kf
-            r2 = tracker._align(times[i], tracker.pyramid(imgs[str(ticks[i])]), Prediction(times[i], out.candidate_c2w, SOURCE_ATTITUDE, SOURCE_POSITION))
-            tracker.keyframe = keep
-            if r2.rms <= tc.max_rms and r2.inlier_fraction >= tc.min_inlier_fraction and pose_difference(r2.c2w, out.candidate_c2w)[0] < 0.75:
-                fused = out.candidate_c2w.copy(); fused[:, 3] = 0.5 * (out.candidate_c2w[:, 3] + r2.c2w[:, 3])
-                pairs.append((e, pose_difference(r2.c2w, truths[i])[0], pose_difference(fused, truths[i])[0]))
-            else:
-                pairs.append((e, np.nan, e))
         if float(a.get("loose", 0)) > 0:  # the same frame re-aligned from the fit with a loose tilt prior and no rotation prior
             g = GravityPrior(ap_d, down_map, np.radians(float(a["loose"])), tc.covariance_inflation)
             lr = align(tracker.keyframe, tracker.pyramid(imgs[str(ticks[i])]), cam, out.candidate_c2w, tracker.exposure, tc.align, g, None,
@@ -136,5 +126,4 @@ print(json.dumps({"window": [t0, t1], "lag": lag, "seed": seed, "over": over, "f
                   "err_max": round(float(errs.max()), 3), "events": ev,
                   "tilt_deg": {k: np.round(np.mean(tilts, axis=0)[j], 4).tolist() for j, k in enumerate(("fit-ap", "fit-truth", "ap-truth"))},
                   **({"loose": np.round(np.mean(loose, axis=0), 4).tolist(), "loose_std": np.round(np.std(loose, axis=0), 4).tolist()} if loose else {}),
-                  **({"pair": np.round(np.nanmean(pairs, axis=0), 4).tolist(), "pair_used": float(np.mean(~np.isnan(np.array(pairs)[:, 1])))} if pairs else {}),
                   "wall_s": round(time.perf_counter() - tw, 1)}))
