@@ -526,20 +526,3 @@ def test_bounded_alignment_settings_are_checked():
     with pytest.raises(ValueError, match="tracker.renew_lead_max_s"):
         TrackerConfig(renew_lead_max_s=float("nan"))
 
-
-def test_a_frame_too_far_from_its_keyframe_fails_as_stale():
-    """Renewals asked for but never installed (renders fallen behind): once the fit lies more
-    than ``max_keyframe_distance_m`` from the keyframe it was aligned to, the frame fails."""
-    config = replace(CONFIG, renew_inline=False, renew_translation_m=0.5, max_keyframe_distance_m=2.0)
-    tracker = _tracker(config)
-    outcomes = []
-    for k in range(1, 5):
-        out = tracker.track(k * FRAME_US, frame(k)[0])
-        outcomes.append((pose_difference(out.candidate_c2w, tracker.keyframe.c2w)[0], out))
-    assert any(d > 2.0 for d, _ in outcomes)
-    for distance, out in outcomes:
-        assert ("stale_keyframe" in out.failures) is (distance > 2.0), (distance, out.failures)
-        if distance <= 2.0:
-            assert out.ok and pose_difference(out.c2w, pose(round(out.t_us / FRAME_US)))[0] < 0.25
-    with pytest.raises(ValueError, match="max_keyframe_distance_m"):
-        replace(CONFIG, max_keyframe_distance_m=-1.0)

@@ -19,13 +19,6 @@ Quality gate (any failing check fails the frame):
 - ``exposure``: gain ``a`` outside ``gain_range`` (a flat frame is explained by a -> 0);
 - ``prior``: the pose disagrees with the motion-model prediction by more than
   ``gate_translation_m`` / ``gate_rotation_deg`` (a jump is a relocalisation, not tracking);
-- ``stale_keyframe`` (``max_keyframe_distance_m`` > 0): the pose lies further than that from the
-  keyframe it was aligned to. Renewals keep keyframes within ``renew_translation_m`` plus a
-  renewal lag's flight (at most 11 m in the demo flights); when renders fall behind (a CPU
-  starved by another process: renewal lags of 2-8 s, keyframes 15-49 m behind), the fits to
-  the little overlap left were 0.8 m off on average with every other check passing, up to 4 m
-  after a relock into a wrong minimum that no fresh keyframe came to correct (demo flight
-  s11-hog2). Failing them sends the track to the relock, which renders inline;
 - ``odometry``: over the last ``odometry_window_s``, the track's motion disagrees with the
   autopilot's increments (the window's *reference* carried to the frame by
   :meth:`MotionModel.carry`) by more than ``odometry_gate_m`` plus ``odometry_gate_fraction`` of
@@ -221,7 +214,6 @@ class TrackerConfig:
     renew_inline: bool = True
     renew_lead_max_s: float = 1.0
     second_view_gate_m: float = 0.0
-    max_keyframe_distance_m: float = 0.0
 
     def __post_init__(self) -> None:
         if len(self.align.iterations) != self.keyframe.levels:
@@ -242,7 +234,7 @@ class TrackerConfig:
             raise ValueError(f"tracker.min_points: expected an integer >= 1, got {self.min_points!r}")
         if isinstance(self.bounded_sigma_m, bool) or not (isinstance(self.bounded_sigma_m, (int, float)) and self.bounded_sigma_m >= 0):
             raise ValueError(f"tracker.bounded_sigma_m: expected a non-negative number (0: off), got {self.bounded_sigma_m!r}")
-        for name in ("relocate_radius_m", "renew_lead_max_s", "max_bounded_s", "second_view_gate_m", "max_keyframe_distance_m"):
+        for name in ("relocate_radius_m", "renew_lead_max_s", "max_bounded_s", "second_view_gate_m"):
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"tracker.{name}: expected a non-negative number, got {v!r}")
@@ -511,7 +503,7 @@ class Tracker:
         start = Prediction(t_us, result.c2w, prediction.rotation, prediction.translation)
         second = self._align(t_us, pyramid, start, keyframe=previous, exposure=result.exposure)
         cov_cam = cfg.covariance_inflation * pose_covariance(second.hessian, second.residual_variance)
-        if self._gate(second, cov_cam, prediction, keyframe=previous) or pose_difference(second.c2w, result.c2w)[0] > cfg.second_view_gate_m:
+        if self._gate(second, cov_cam, prediction) or pose_difference(second.c2w, result.c2w)[0] > cfg.second_view_gate_m:
             return result.c2w, second
         fused = result.c2w.copy()
         fused[:, 3] = 0.5 * (result.c2w[:, 3] + second.c2w[:, 3])
@@ -627,9 +619,7 @@ class Tracker:
         cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
         return self._gate(result, cov_cam, prediction) + self._odometry_gate(t_us, result.c2w)
 
-    def _gate(self, result: AlignResult, cov_cam: np.ndarray, prediction: Prediction, search_m: float = 0.0,
-              keyframe: Keyframe | None = None) -> tuple[str, ...]:
-        """The quality gates ``result`` fails, aligned to ``keyframe`` (default: the current one)."""
+    def _gate(self, result: AlignResult, cov_cam: np.ndarray, prediction: Prediction, search_m: float = 0.0) -> tuple[str, ...]:
         cfg = self.config
         failures = []
         if result.points < cfg.min_points:
@@ -648,9 +638,6 @@ class Tracker:
         moved_m, turned_deg = pose_difference(result.c2w, prediction.c2w)
         if moved_m > cfg.gate_translation_m + search_m or turned_deg > cfg.gate_rotation_deg:
             failures.append("prior")
-        reference = self.keyframe if keyframe is None else keyframe
-        if 0 < cfg.max_keyframe_distance_m < pose_difference(result.c2w, reference.c2w)[0]:
-            failures.append("stale_keyframe")
         return tuple(failures)
 
     def _odometry_gate(self, t_us: int, c2w: np.ndarray) -> tuple[str, ...]:
