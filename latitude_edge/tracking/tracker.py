@@ -136,7 +136,7 @@ own error, and every frame aligned to it shares that error for the keyframe's li
 whose fit passed is aligned once more, from that fit, to the keyframe the current one replaced
 (rendered from elsewhere, its error partly independent), with the same priors; when that
 alignment passes the quality gates and lies within ``second_view_gate_m`` of the first, the
-accepted position is the mean of the two (the rotation is the first fit's: the attitude priors
+reported position is the mean of the two (the rotation is the first fit's: the attitude priors
 hold it) unless the mean fails the odometry gate. Equal weights, not the covariances: both
 covariances are optimistic by a similar factor and the two render errors are correlated. The
 mean is the pose the frame reports (``TrackResult.c2w``); the track itself (the motion model,
@@ -492,7 +492,7 @@ class Tracker:
                      gravity_prior(self.motion, cfg, t_us), rotation, self._height_prior(t_us, prediction), horizontal)
 
     def _second_view(self, t_us: int, pyramid: Pyramid, prediction: Prediction, result: AlignResult) -> tuple[np.ndarray, AlignResult | None]:
-        """The accepted pose of a frame whose fit ``result`` passed (see "a second view"): the
+        """The reported pose of a frame whose fit ``result`` passed (see "a second view"): the
         fits' mean position when the frame aligned to the previous keyframe from ``result`` passes
         the quality gates and lies within ``second_view_gate_m`` of it, else ``result.c2w``; and
         that second alignment (``None`` when none was tried)."""
@@ -578,9 +578,9 @@ class Tracker:
     def _accept(self, t_us: int, pyramid: Pyramid, prediction: Prediction, result: AlignResult, search_m: float,
                 timings: dict[str, float], renew: bool = False, second_view: bool = True) -> TrackResult:
         """Gate ``result`` for the frame at ``t_us`` (the prediction check widened by ``search_m``),
-        and on success take it (with its ``second_view``, if any) as the new estimate and look
-        after the keyframe (``renew``: ask for a new one at the accepted pose whatever the
-        renewal rules say)."""
+        and on success take it as the new estimate, report it or (``second_view``) its mean with
+        the second view, and look after the keyframe (``renew``: ask for a new one at the accepted
+        pose whatever the renewal rules say)."""
         cfg = self.config
         t1 = time.perf_counter()
         cov_cam = cfg.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
