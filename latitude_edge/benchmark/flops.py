@@ -174,5 +174,8 @@ class FieldEvaluationCounter:
 
 def tracked_frame_flops(keyframe: Keyframe, result: TrackResult, image_size: tuple[int, int]) -> float:
     """FLOPs of one tracked frame of ``(width, height)`` aligned to ``keyframe`` with the LM
-    iterations ``result`` reports (:func:`~latitude_edge.tracking.flops.flops_per_frame`)."""
-    return flops_per_frame(keyframe.point_counts, result.alignment.iterations, image_size)
+    iterations ``result`` reports (:func:`~latitude_edge.tracking.flops.flops_per_frame`), its
+    second view's included (counted at ``keyframe``'s point counts: the previous keyframe was
+    rendered with the same patch budget)."""
+    alignments = [result.alignment] + ([result.second_view] if result.second_view is not None else [])
+    return sum(flops_per_frame(keyframe.point_counts, a.iterations, image_size) for a in alignments)

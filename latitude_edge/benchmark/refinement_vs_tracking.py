@@ -198,7 +198,7 @@ def _track_frames(renderer: MapRenderer, camera: PinholeCamera, images: list[np.
         result = tracker.track(times[i], images[i])
         seconds = time.perf_counter() - t0
         render_s = sum(s for s, _, _ in source.renders[renders:])
-        dt, dr = pose_errors(result.candidate_c2w, truths[i])
+        dt, dr = pose_errors(result.c2w if result.ok else result.candidate_c2w, truths[i])  # the reported pose
         rows.append({"ok": result.ok, "failures": list(result.failures), "translation_m": dt, "rotation_deg": dr,
                      "seconds": seconds - render_s, "renewed": result.keyframe_renewed, "render_seconds": render_s,
                      "flops": tracked_frame_flops(keyframe, result, (camera.width, camera.height)),
