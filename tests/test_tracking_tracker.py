@@ -525,4 +525,3 @@ def test_bounded_alignment_settings_are_checked():
         TrackerConfig(max_bounded_s=-1)
     with pytest.raises(ValueError, match="tracker.renew_lead_max_s"):
         TrackerConfig(renew_lead_max_s=float("nan"))
-

@@ -491,10 +491,12 @@ class Tracker:
                      self.exposure if exposure is None else exposure, cfg.align,
                      gravity_prior(self.motion, cfg, t_us), rotation, self._height_prior(t_us, prediction), horizontal)
 
-    def _second_view(self, t_us: int, pyramid: Pyramid, prediction: Prediction, result: AlignResult) -> tuple[np.ndarray, AlignResult | None]:
+    def _second_view(self, t_us: int, pyramid: Pyramid, prediction: Prediction, result: AlignResult,
+                     reference: tuple[int, np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, AlignResult | None]:
         """The reported pose of a frame whose fit ``result`` passed (see "a second view"): the
         fits' mean position when the frame aligned to the previous keyframe from ``result`` passes
-        the quality gates and lies within ``second_view_gate_m`` of it, else ``result.c2w``; and
+        the quality gates and lies within ``second_view_gate_m`` of it, and the mean passes the
+        odometry check against ``reference`` (the one ``result`` passed), else ``result.c2w``; and
         that second alignment (``None`` when none was tried)."""
         cfg = self.config
         previous = self._previous
@@ -502,12 +504,11 @@ class Tracker:
             return result.c2w, None
         start = Prediction(t_us, result.c2w, prediction.rotation, prediction.translation)
         second = self._align(t_us, pyramid, start, keyframe=previous, exposure=result.exposure)
-        cov_cam = cfg.covariance_inflation * pose_covariance(second.hessian, second.residual_variance)
-        if self._gate(second, cov_cam, prediction) or pose_difference(second.c2w, result.c2w)[0] > cfg.second_view_gate_m:
+        if self._gate(second, self._covariance(second), prediction) or pose_difference(second.c2w, result.c2w)[0] > cfg.second_view_gate_m:
             return result.c2w, second
         fused = result.c2w.copy()
         fused[:, 3] = 0.5 * (result.c2w[:, 3] + second.c2w[:, 3])
-        return (result.c2w, second) if self._odometry_gate(t_us, fused) else (fused, second)
+        return (result.c2w, second) if self._odometry_check(reference, fused) else (fused, second)
 
     def _realign(self, t_us: int, pyramid: Pyramid, failed: TrackResult) -> TrackResult:
         """The realignment of a frame that failed the prior or odometry gates only (see the
@@ -547,8 +548,7 @@ class Tracker:
             start = prediction.c2w.copy()
             start[:, 3] += offset
             result = align(keyframe, pyramid, self.camera, start, self.exposure, self.config.align, gravity, None, height)
-            cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
-            candidates.append((bool(self._gate(result, cov_cam, prediction, radius)), result.rms, len(candidates), result))
+            candidates.append((bool(self._gate(result, self._covariance(result), prediction, radius)), result.rms, len(candidates), result))
         best = min(candidates, key=lambda c: c[:3])[3]  # passing the gate first, then the lowest RMS
         return self._accept(t_us, pyramid, prediction, best, radius, {"align": time.perf_counter() - t0}, renew=True)
 
@@ -583,15 +583,16 @@ class Tracker:
         pose whatever the renewal rules say)."""
         cfg = self.config
         t1 = time.perf_counter()
-        cov_cam = cfg.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
+        cov_cam = self._covariance(result)
         cov_map = camera_to_map(cov_cam, result.c2w)
-        failures = self._gate(result, cov_cam, prediction, search_m) + self._odometry_gate(t_us, result.c2w)
+        reference = self._odometry_reference(t_us)
+        failures = self._gate(result, cov_cam, prediction, search_m) + self._odometry_check(reference, result.c2w)
         renewed = requested = False
         c2w, second = result.c2w, None
         if not failures:
             if second_view:
                 t2 = time.perf_counter()
-                c2w, second = self._second_view(t_us, pyramid, prediction, result)
+                c2w, second = self._second_view(t_us, pyramid, prediction, result, reference)
                 if second is not None:
                     timings = {**timings, "second_view": time.perf_counter() - t2}
                     t1 += timings["second_view"]  # "keyframe" is the upkeep alone
@@ -616,8 +617,11 @@ class Tracker:
 
     def _verdict(self, t_us: int, result: AlignResult, prediction: Prediction) -> tuple[str, ...]:
         """The gates ``result`` would fail as the frame at ``t_us`` (:meth:`_accept`'s, without taking it)."""
-        cov_cam = self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
-        return self._gate(result, cov_cam, prediction) + self._odometry_gate(t_us, result.c2w)
+        return self._gate(result, self._covariance(result), prediction) + self._odometry_gate(t_us, result.c2w)
+
+    def _covariance(self, result: AlignResult) -> np.ndarray:
+        """``result``'s pose covariance (6, 6), camera axes, inflated by ``covariance_inflation``."""
+        return self.config.covariance_inflation * pose_covariance(result.hessian, result.residual_variance)
 
     def _gate(self, result: AlignResult, cov_cam: np.ndarray, prediction: Prediction, search_m: float = 0.0) -> tuple[str, ...]:
         cfg = self.config
@@ -643,10 +647,17 @@ class Tracker:
     def _odometry_gate(self, t_us: int, c2w: np.ndarray) -> tuple[str, ...]:
         """``("odometry",)`` when ``c2w`` at ``t_us`` disagrees with the window's reference
         carried by the autopilot's increments (see the module docstring), else ``()``."""
-        cfg = self.config
-        reference = self._reference(t_us, round(cfg.odometry_window_s * 1e6 / 3))
+        return self._odometry_check(self._odometry_reference(t_us), c2w)
+
+    def _odometry_reference(self, t_us: int) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """The odometry gate's reference at ``t_us`` (:meth:`_reference`, once the window holds a third of its span)."""
+        return self._reference(t_us, round(self.config.odometry_window_s * 1e6 / 3))
+
+    def _odometry_check(self, reference: tuple[int, np.ndarray, np.ndarray] | None, c2w: np.ndarray) -> tuple[str, ...]:
+        """:meth:`_odometry_gate` against a ``reference`` already found (``None``: passes)."""
         if reference is None:
             return ()
+        cfg = self.config
         _, c2w_ref, carried = reference
         moved_m, turned_deg = pose_difference(c2w, carried)
         flown_m = float(np.linalg.norm(carried[:, 3] - c2w_ref[:, 3]))
