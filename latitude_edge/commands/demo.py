@@ -32,7 +32,7 @@ a hundred. ``--prior regressor`` flies the LATITUDE way (regressor prior) instea
 
 Camera frames are pre-rendered by default (``--camera-render prerendered``): the scripted
 flight's views are rendered before takeoff on two worker processes
-(:mod:`latitude_edge.sim.prerender`, scale ``PRERENDER_SCALE``, 125-145 s for the demo
+(:mod:`latitude_edge.sim.prerender`, scale ``PRERENDER_SCALE``, 5.5-7 minutes for the demo
 mission here: the two cores behave as little more than one for this work) and published at their exposure times. A real camera costs the companion computer
 nothing; rendered live on the same two cores the camera took about 0.7 of one core from the
 daemon and could only afford 0.35 of the resolution (``--camera-render live`` still flies that
@@ -66,9 +66,11 @@ JITTER_BUDGET_MS = 190.0
 #: The checker's ground-truth tolerance (rule 12) for the pose stream.
 TRUTH_TOLERANCE_M = 5.0
 TRUTH_TOLERANCE_DEG = 5.0
-#: Render scale of pre-rendered frames (offline on the demo video, tracking errors at 0.35 / 0.5 /
-#: 0.75 / 1.0 of the resolution: 0.17 / 0.14 / 0.14 / 0.11-0.12 m mean).
-PRERENDER_SCALE = 0.5
+#: Render scale of pre-rendered frames: the camera's own resolution, as a real camera delivers.
+#: Offline replays of the demo mission (docs/results/demo-flight, session 12) tracked to 0.196 /
+#: 0.189 / 0.171 m mean at 0.5 / 0.75 / 1.0; full resolution costs about 5.5 instead of 1.7
+#: minutes of pre-rendering here.
+PRERENDER_SCALE = 1.0
 #: How far the launch point given to the daemon is from the truth (a surveyed pad, a compass heading).
 LAUNCH_ERROR_M = (2.0, -2.5, 1.0)
 LAUNCH_ERROR_DEG = 3.0

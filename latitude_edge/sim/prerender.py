@@ -10,7 +10,7 @@ a live render (:meth:`~.camera_publisher.CameraPublisher.use_views`).
 Workers are *spawned* processes (the caller holds threads and a Zenoh session, which ``fork``
 does not carry safely); each receives the city once. Views are kept at the render scale
 (uint8, ``camera.scaled(render_scale)`` size) and resized to the camera at publish time, so a
-3-minute flight at 15 Hz and scale 0.5 holds about 230 MB.
+3-minute flight at 15 Hz holds about 930 MB at full scale (230 MB at 0.5).
 """
 
 from __future__ import annotations

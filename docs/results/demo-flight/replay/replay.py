@@ -2,14 +2,15 @@
 
 Run from the repository root: .venv/bin/python docs/results/demo-flight/replay/replay.py t0=38 t1=50 lag=14 seed=0
 [v=1: every frame] [diag=1: at each keyframe install, the frame aligned from the truth] [tracker='{"gain_range": [0.2, 3.0]}']
-[app_file=F.npy: the keyframes' appearance vector; made by a refinement from the truth at t0 when F is missing].
-Frames: the demo camera (0.5 scale, JPEG q90), simulated autopilot (demo emulator errors), keyframe
+[scale=S: the camera's render scale, default the demo's] [app_file=F.npy: the keyframes' appearance vector; made by a refinement from the truth at t0 when F is missing].
+Frames: the demo camera (its render scale, JPEG q90), simulated autopilot (demo emulator errors), keyframe
 requests rendered at once but installed `lag` frames later (the daemon's worker lag). Starts at truth.
 Prints per-frame events and a summary: raw error mean/max, fail streaks (>=3 = rule-9 gap at 15 Hz)."""
 import sys, json, tomllib, time, dataclasses, numpy as np, torch, cv2
 from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[4]))
 from latitude_edge.config import load_config
+from latitude_edge.commands.demo import PRERENDER_SCALE
 from latitude_edge.sim.city import City
 from latitude_edge.sim.world import flight_lighting, CITY_SEED, CITY_PRESET
 from latitude_edge.sim.mission import mission
@@ -28,6 +29,7 @@ torch.set_num_threads(1)
 a = dict(x.split("=", 1) for x in sys.argv[1:])
 t0, t1 = float(a.get("t0", 40)), float(a.get("t1", 50))
 lag, seed, patches = int(a.get("lag", 7)), int(a.get("seed", 0)), int(a.get("patches", 28))
+scale = float(a.get("scale", PRERENDER_SCALE))  # the camera's render scale
 verbose = int(a.get("v", 0))
 over = json.loads(a.get("tracker", "{}"))
 assets = Path(__file__).resolve().parents[4] / "latitude_edge" / "assets" / "demo"
@@ -42,14 +44,14 @@ def c2w(k):
     s = traj.state(k * P)
     return camera_c2w(s.position_ned_m, s.r_ned_body, cfg.mount, geo)
 WORK = Path(a.get("work", "/tmp/latitude-replay")); WORK.mkdir(parents=True, exist_ok=True)
-cache = WORK / f"frames_{t0:g}_{t1:g}.npz"
+cache = WORK / f"frames_{t0:g}_{t1:g}_s{scale:g}.npz"
 if cache.exists():
     imgs = dict(np.load(cache))
 else:
     city = City.generate(CITY_SEED, CITY_PRESET); light = flight_lighting(0)
     imgs = {}
     for k in ticks:
-        im = render_view(city, cam, c2w(k), light, 0.5)
+        im = render_view(city, cam, c2w(k), light, scale)
         ok, buf = cv2.imencode(".jpg", cv2.cvtColor(im, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
         imgs[str(k)] = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     np.savez(cache, **imgs)
