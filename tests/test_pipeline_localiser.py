@@ -16,7 +16,7 @@ from latitude_edge.daemon.localiser import FixKind, LocalisationResult, ProcessC
 from latitude_edge.daemon.state import State, Tracker as DaemonStates
 from latitude_edge.maps.tile_pack import TilePackError, TileStore
 from latitude_edge.pipeline import build_localiser
-from test_pipeline_scene import (FAR_TILE, JUMP, PATH, frame, garbage_image, image_at, one_torch_thread, pose_error,  # noqa: F401
+from test_pipeline_scene import (FAR_TILE, JUMP, OPTIONS, PATH, frame, garbage_image, image_at, one_torch_thread, pose_error,  # noqa: F401
                                  prior_truth, scene)
 
 #: The daemon's gate for these runs: LOST after two failures, as the pipeline's default
@@ -464,3 +464,31 @@ def test_a_render_budget_shrinks_the_keyframes_when_renders_are_slow(scene):
             assert status["keyframes"]["patches"] == expected and status["counters"]["keyframes_renewed"] >= 1
         finally:
             localiser.close()
+
+
+def test_process_control_time_left_follows_the_daemon_clock_and_the_age_limit():
+    now = [5_000_000]
+    ctl = ProcessControl(threading.Event(), Watchdog(5.0), lambda: now[0], 160.0)
+    assert ctl.time_left_s(4_900_000) == pytest.approx(0.06)
+    now[0] = 5_200_000
+    assert ctl.time_left_s(4_900_000) == pytest.approx(-0.14)  # already too old to send
+    assert control().time_left_s(4_900_000) is None  # no clock, no limit
+
+
+def test_frames_too_near_their_deadline_skip_the_second_view(scene, tmp_path):
+    """With the second view on and every frame already past the age at which its pose is sent,
+    the tracked frames still give poses, from their first fit, and count the skipped views."""
+    tracker = {**OPTIONS["tracker"], "second_view_gate_m": 0.75}
+    localiser = build_localiser(scene.config(tmp_path, tracker=tracker))
+    late = ProcessControl(threading.Event(), Watchdog(5.0), lambda: 10 ** 15, 160.0)
+    try:
+        _stream_autopilot(localiser, scene, range(6))
+        assert localiser.process(frame(image_at(PATH[0]), 0), control()).kind is FixKind.GLOBAL
+        for k in range(1, 5):
+            out = localiser.process(frame(image_at(PATH[k]), k), late)
+            assert out is not None and out.kind is FixKind.TRACK and "second_view" not in out.timing_ms
+            localiser.wait_for_keyframe(60.0)
+    finally:
+        localiser.close()
+    counters = localiser.status()["counters"]
+    assert counters["tracked"] == 4 and counters["second_views_skipped"] >= 1, counters

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -414,6 +415,25 @@ def test_no_second_view_when_off_or_after_a_dropped_keyframe():
     assert tracker.track(3 * FRAME_US, frame(3)[0]).keyframe_rejected
     out = tracker.track(4 * FRAME_US, frame(4)[0])
     assert out.ok and out.second_view is None
+
+
+@pytest.mark.parametrize("seconds_left, skipped", [(-1.0, True), (60.0, False)])
+def test_a_second_view_is_skipped_when_the_frames_deadline_is_too_near(seconds_left, skipped):
+    """A deadline already past (or nearer than the first alignment's time) skips the second view:
+    the frame reports its first fit, and says so; a far one changes nothing."""
+    config = replace(CONFIG, renew_inline=False, renew_translation_m=50.0, renew_rms_growth=50.0, renew_visible_fraction=0.0,
+                     height_prior_m=50.0, second_view_gate_m=0.75)
+    tracker = _tracker_with_autopilot(config)
+    for k in (1, 2):
+        assert tracker.track(k * FRAME_US, frame(k)[0]).ok
+    tracker.set_keyframe(replace(ray_source(config.keyframe)(CAMERA, pose(2), tracker.pyramid(frame(2)[0])),
+                                 c2w=_sideways(pose(2), 0.5)))
+    out = tracker.track(3 * FRAME_US, frame(3)[0], deadline=time.perf_counter() + seconds_left)
+    assert out.ok and out.second_view_skipped is skipped
+    if skipped:
+        assert out.second_view is None and "second_view" not in out.timings_s and np.array_equal(out.c2w, out.candidate_c2w)
+    else:
+        assert out.second_view is not None and out.second_view_used
 
 
 def test_a_frame_failing_on_the_new_and_the_replaced_keyframe_keeps_the_new_one():

@@ -14,7 +14,7 @@ from __future__ import annotations
 import enum
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -86,10 +86,21 @@ class Watchdog:
 class ProcessControl:
     """Handed to :meth:`Localiser.process`: long work polls ``cancelled`` and calls
     ``progress()`` between steps (at least every 100 ms), so shutdown is quick and the autopilot
-    heartbeat keeps going only while the pipeline really advances."""
+    heartbeat keeps going only while the pipeline really advances. ``now_us`` (the daemon clock,
+    microseconds) and ``max_pose_age_ms`` (a pose older than that at send time is dropped) tell
+    it how long a frame's result may still take (:meth:`time_left_s`); without them, no limit."""
 
     stop: threading.Event
     watchdog: Watchdog
+    now_us: Callable[[], int] | None = None
+    max_pose_age_ms: float | None = None
+
+    def time_left_s(self, capture_usec: int) -> float | None:
+        """Seconds until a pose of the frame captured at ``capture_usec`` would be too old to
+        send (negative: already is); ``None`` when the control has no clock or no limit."""
+        if self.now_us is None or self.max_pose_age_ms is None:
+            return None
+        return (self.max_pose_age_ms * 1e3 - (self.now_us() - capture_usec)) * 1e-6
 
     @property
     def cancelled(self) -> bool:

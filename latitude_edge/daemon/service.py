@@ -113,7 +113,7 @@ class Daemon:
 
     def run(self, stop: threading.Event) -> None:
         """Serve until ``stop`` is set; raises if a link cannot be opened or a thread dies."""
-        control = ProcessControl(stop, self._watchdog)
+        control = ProcessControl(stop, self._watchdog, self._clock.now_us, self._cfg.mavlink.max_pose_age_ms)
         with ZenohLinks(self._cfg.zenoh, self._cfg.frames.key, self.status) as zl:
             self._zenoh = zl
             if self._cfg.mavlink.enabled:

@@ -51,7 +51,9 @@ Per frame (:meth:`PipelineLocaliser.process`, on the daemon thread):
   counted as ``realigned``; its renewal replaces a queued one, while a render under way is
   left to finish: cancelling it showed no gain in the demo flights and leaves no renewal
   finished while realignments come often; a bounded alignment, ``TrackResult.bounded``, as
-  ``bounded``)
+  ``bounded``; the second view is skipped, counted as ``second_views_skipped``, when it would
+  end less than ``_SEND_MARGIN_S`` before the frame's pose gets too old to send,
+  :meth:`ProcessControl.time_left_s`)
   -> ``FixKind.TRACK`` with the tracker's Hessian covariance and
   ``residual`` = the alignment's mean squared luma residual; ``prior_c2w`` is ``None``; its
   position smoothed with the autopilot's increments when ``smoothing`` is on
@@ -120,6 +122,9 @@ from .trace import FrameTrace
 #: estimate when it first fuses our pose): about a second of steady flight extrapolates to well
 #: inside the relocation's search radius.
 _RELOCK_COAST_US = 1_500_000
+#: What the localiser and the daemon still do with a tracked frame before its age is checked at send time
+#: (smoothing, trace, body pose, floors: 2-4 ms in the demo flights), with room for a slow spell.
+_SEND_MARGIN_S = 0.02
 
 
 class PriorSource(Protocol):
@@ -213,7 +218,8 @@ class PipelineLocaliser:
             return self._catch_up(frame, control, t0)
         self._fresh_fix = False
         if self._tracker is not None:
-            return self._track(frame, t0)
+            left = control.time_left_s(frame.capture_usec)
+            return self._track(frame, t0, None if left is None else t0 + left - _SEND_MARGIN_S)
         return self._acquire(frame, control, t0)
 
     def reset(self) -> None:
@@ -492,9 +498,12 @@ class PipelineLocaliser:
                            else f"{self.options.relock_attempts} relocks from the odometry failed")
         return None
 
-    def _track(self, frame: Frame, t0: float) -> LocalisationResult | None:
+    def _track(self, frame: Frame, t0: float, deadline: float | None) -> LocalisationResult | None:
+        """Track ``frame`` (processing started at ``t0``; ``deadline`` as in :meth:`Tracker.track`)."""
         tracker = self._tracker
-        out = tracker.track(frame.capture_usec, frame.image)
+        out = tracker.track(frame.capture_usec, frame.image, deadline)
+        if out.second_view_skipped:
+            self._count("second_views_skipped")
         if out.realigned:
             self._count("realigned")
         if out.bounded:

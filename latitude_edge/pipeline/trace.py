@@ -17,8 +17,9 @@ which may still refuse it, ``null`` for a failed frame; ``candidate`` the aligne
 ``keyframe_age_ms`` (capture time since the frame that asked for the keyframe in use),
 ``rms``, ``inliers``, ``valid``, ``gain``, ``bias``, ``sigma_m`` / ``sigma_deg`` (largest
 standard deviation of position / rotation), ``iterations`` (per level, finest first),
-``timings_ms`` and ``second_view`` (``null`` when none was tried, else the alignment to the
-previous keyframe: its ``candidate`` pose, ``rms``, ``inliers`` and whether it was ``used``).
+``timings_ms``, ``second_view`` (``null`` when none was tried, else the alignment to the
+previous keyframe: its ``candidate`` pose, ``rms``, ``inliers`` and whether it was ``used``) and
+``second_view_skipped`` (not tried: the frame's deadline was too near).
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ class FrameTrace:
             "second_view": None if out.second_view is None else {
                 "candidate": pose_json(out.second_view.c2w), "rms": round(float(out.second_view.rms), 5),
                 "inliers": round(float(out.second_view.inlier_fraction), 4), "used": out.second_view_used},
+            "second_view_skipped": out.second_view_skipped,
         }
         line = json.dumps(record, separators=(",", ":")) + "\n"
         if self._bytes + len(line) > self._max_bytes:

@@ -143,7 +143,10 @@ mean is the pose the frame reports (``TrackResult.c2w``); the track itself (the 
 the odometry window, the renewals) goes on from the first fit: fed back, the mean moved the
 predictions and renewals, and offline replays of the demo mission failed 18 frames (20 windows,
 0.220 m mean) where reporting it alone failed none and took the mean error from 0.208 to
-0.196 m. It costs a second alignment per frame.
+0.196 m. It costs a second alignment per frame, so it is optional work: :meth:`Tracker.track` skips it
+when a ``deadline`` is given and the frame's first alignment, taken again, would end past it (on
+a slow spell of the machine a second alignment pushes frames past the age at which their pose is
+still sent).
 """
 
 from __future__ import annotations
@@ -262,7 +265,8 @@ class TrackResult:
     prediction failed (empty when it passed), whatever a realignment, bounded alignment or
     fall-back made of the frame after it. ``second_view``: the frame's alignment to the
     keyframe before the current one, when one was tried (see "a second view"), and
-    ``second_view_used`` whether it passed and ``c2w`` is the two fits' mean position.
+    ``second_view_used`` whether it passed and ``c2w`` is the two fits' mean position;
+    ``second_view_skipped``: it was not tried because the frame's deadline was too near.
     """
 
     t_us: int
@@ -284,6 +288,7 @@ class TrackResult:
     first_failures: tuple[str, ...] = ()
     second_view: AlignResult | None = None
     second_view_used: bool = False
+    second_view_skipped: bool = False
 
 
 @dataclass(frozen=True)
@@ -421,8 +426,10 @@ class Tracker:
             raise ValueError(f"frame t_us: expected a time after the last accepted frame ({last_t}), got {t_us}")
         return self.motion.predict(t_us)
 
-    def track(self, t_us: int, image: np.ndarray) -> TrackResult:
-        """Track one frame (see the module docstring); raises ``RuntimeError`` before :meth:`start`."""
+    def track(self, t_us: int, image: np.ndarray, deadline: float | None = None) -> TrackResult:
+        """Track one frame (see the module docstring); raises ``RuntimeError`` before :meth:`start`.
+        ``deadline``: a :func:`time.perf_counter` instant by which the result is wanted; the
+        second view is skipped when it would end later (``None``: no limit)."""
         if self.keyframe is None:
             raise RuntimeError("tracker: call start() with a global fix before track()")
         t0 = time.perf_counter()
@@ -431,14 +438,14 @@ class Tracker:
         t1 = time.perf_counter()
         replaced, self._replaced = self._replaced, None
         out = self._accept(t_us, pyramid, prediction, self._align(t_us, pyramid, prediction), 0.0,
-                           {"pyramid": t1 - t0, "align": time.perf_counter() - t1})
+                           {"pyramid": t1 - t0, "align": time.perf_counter() - t1}, deadline=deadline)
         first = out.failures
         if out.failures and set(out.failures) <= _GEOMETRIC_FAILURES:
-            out = self._realign(t_us, pyramid, out)
+            out = self._realign(t_us, pyramid, out, deadline)
         if not out.ok and "prior" in out.failures and set(out.failures) <= _BOUNDED_FAILURES:
             out = self._bounded(t_us, pyramid, prediction, out)
         if not out.ok and replaced is not None:
-            out = self._fall_back(t_us, pyramid, prediction, replaced, out)
+            out = self._fall_back(t_us, pyramid, prediction, replaced, out, deadline)
         if out.ok:
             self._bounded_since_us = (self._bounded_since_us if self._bounded_since_us is not None else t_us) if out.bounded else None
         return replace(out, first_failures=first) if first else out  # a passing fit: nothing to record (every frame)
@@ -464,16 +471,16 @@ class Tracker:
         return replace(out, bounded=True, realign_failures=failed.realign_failures)
 
     def _fall_back(self, t_us: int, pyramid: Pyramid, prediction: Prediction, replaced: tuple[Keyframe, float | None],
-                   failed: TrackResult) -> TrackResult:
+                   failed: TrackResult, deadline: float | None) -> TrackResult:
         """The first frame on a new keyframe failed (after its realignment, if it had one): align
         it to the keyframe that one replaced, from the prediction. If that passes, the new
         keyframe is dropped and one is asked for at the frame's pose; else ``failed`` (the new
-        keyframe stays)."""
+        keyframe stays). ``deadline`` as in :meth:`track`."""
         t0 = time.perf_counter()
         new = (self.keyframe, self._baseline_rms)
         self.keyframe, self._baseline_rms = replaced
         out = self._accept(t_us, pyramid, prediction, self._align(t_us, pyramid, prediction), 0.0,
-                           {**failed.timings_s, "fall_back": time.perf_counter() - t0}, renew=True)
+                           {**failed.timings_s, "fall_back": time.perf_counter() - t0}, renew=True, deadline=deadline)
         if not out.ok:
             self.keyframe, self._baseline_rms = new
             return failed
@@ -491,28 +498,31 @@ class Tracker:
                      self.exposure if exposure is None else exposure, cfg.align,
                      gravity_prior(self.motion, cfg, t_us), rotation, self._height_prior(t_us, prediction), horizontal)
 
+    def _has_second_view(self) -> bool:
+        """Whether a second view is configured and there is a previous keyframe to align to."""
+        previous = self._previous
+        return self.config.second_view_gate_m > 0 and previous is not None and previous is not self.keyframe
+
     def _second_view(self, t_us: int, pyramid: Pyramid, prediction: Prediction, result: AlignResult,
-                     reference: tuple[int, np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, AlignResult | None]:
+                     reference: tuple[int, np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, AlignResult]:
         """The reported pose of a frame whose fit ``result`` passed (see "a second view"): the
         fits' mean position when the frame aligned to the previous keyframe from ``result`` passes
         the quality gates and lies within ``second_view_gate_m`` of it, and the mean passes the
         odometry check against ``reference`` (the one ``result`` passed), else ``result.c2w``; and
-        that second alignment (``None`` when none was tried)."""
+        that second alignment. Only when :meth:`_has_second_view`."""
         cfg = self.config
-        previous = self._previous
-        if cfg.second_view_gate_m <= 0 or previous is None or previous is self.keyframe:
-            return result.c2w, None
         start = Prediction(t_us, result.c2w, prediction.rotation, prediction.translation)
-        second = self._align(t_us, pyramid, start, keyframe=previous, exposure=result.exposure)
+        second = self._align(t_us, pyramid, start, keyframe=self._previous, exposure=result.exposure)
         if self._gate(second, self._covariance(second), prediction) or pose_difference(second.c2w, result.c2w)[0] > cfg.second_view_gate_m:
             return result.c2w, second
         fused = result.c2w.copy()
         fused[:, 3] = 0.5 * (result.c2w[:, 3] + second.c2w[:, 3])
         return (result.c2w, second) if self._odometry_check(reference, fused) else (fused, second)
 
-    def _realign(self, t_us: int, pyramid: Pyramid, failed: TrackResult) -> TrackResult:
+    def _realign(self, t_us: int, pyramid: Pyramid, failed: TrackResult, deadline: float | None) -> TrackResult:
         """The realignment of a frame that failed the prior or odometry gates only (see the
-        module docstring); ``failed`` when it fails too or there is no reference to start from."""
+        module docstring); ``failed`` when it fails too or there is no reference to start from.
+        ``deadline`` as in :meth:`track`."""
         t0 = time.perf_counter()
         reference = self._reference(t_us, 0)
         if reference is None:  # a prior failure with no autopilot increments to carry a reference
@@ -528,7 +538,7 @@ class Tracker:
         self._rewind_to(t_ref, c2w_ref)
         self.request = None
         out = self._accept(t_us, pyramid, prediction, result, 0.0,
-                           {**failed.timings_s, "realign": time.perf_counter() - t0}, renew=True)
+                           {**failed.timings_s, "realign": time.perf_counter() - t0}, renew=True, deadline=deadline)
         return replace(out, realigned=True)
 
     def relocate(self, t_us: int, pyramid: Pyramid, keyframe: Keyframe, prediction: Prediction) -> TrackResult:
@@ -576,11 +586,13 @@ class Tracker:
         return [np.zeros(3)] + [g for g in grid if np.any(g != 0)]
 
     def _accept(self, t_us: int, pyramid: Pyramid, prediction: Prediction, result: AlignResult, search_m: float,
-                timings: dict[str, float], renew: bool = False, second_view: bool = True) -> TrackResult:
+                timings: dict[str, float], renew: bool = False, second_view: bool = True,
+                deadline: float | None = None) -> TrackResult:
         """Gate ``result`` for the frame at ``t_us`` (the prediction check widened by ``search_m``),
         and on success take it as the new estimate, report it or (``second_view``) its mean with
-        the second view, and look after the keyframe (``renew``: ask for a new one at the accepted
-        pose whatever the renewal rules say)."""
+        the second view unless that would end past ``deadline`` (:meth:`track`; its cost is taken
+        to be the frame's first alignment's, ``timings["align"]``), and look after the keyframe
+        (``renew``: ask for a new one at the accepted pose whatever the renewal rules say)."""
         cfg = self.config
         t1 = time.perf_counter()
         cov_cam = self._covariance(result)
@@ -588,14 +600,15 @@ class Tracker:
         reference = self._odometry_reference(t_us)
         failures = self._gate(result, cov_cam, prediction, search_m) + self._odometry_check(reference, result.c2w)
         renewed = requested = False
-        c2w, second = result.c2w, None
+        c2w, second, skipped = result.c2w, None, False
         if not failures:
-            if second_view:
+            second_view = second_view and self._has_second_view()
+            skipped = second_view and deadline is not None and time.perf_counter() + timings.get("align", 0.0) > deadline
+            if second_view and not skipped:
                 t2 = time.perf_counter()
                 c2w, second = self._second_view(t_us, pyramid, prediction, result, reference)
-                if second is not None:
-                    timings = {**timings, "second_view": time.perf_counter() - t2}
-                    t1 += timings["second_view"]  # "keyframe" is the upkeep alone
+                timings = {**timings, "second_view": time.perf_counter() - t2}
+                t1 += timings["second_view"]  # "keyframe" is the upkeep alone
             self.motion.add_estimate(t_us, result.c2w)
             self._history.append((t_us, result.c2w))
             self.exposure = result.exposure
@@ -613,7 +626,8 @@ class Tracker:
                         requested = True
         return TrackResult(t_us, not failures, failures, None if failures else c2w, result.c2w, prediction,
                            cov_cam, cov_map, result, renewed, requested, {**timings, "keyframe": time.perf_counter() - t1},
-                           second_view=second, second_view_used=second is not None and c2w is not result.c2w)
+                           second_view=second, second_view_used=second is not None and c2w is not result.c2w,
+                           second_view_skipped=skipped)
 
     def _verdict(self, t_us: int, result: AlignResult, prediction: Prediction) -> tuple[str, ...]:
         """The gates ``result`` would fail as the frame at ``t_us`` (:meth:`_accept`'s, without taking it)."""
