@@ -218,8 +218,8 @@ class PipelineLocaliser:
             return self._catch_up(frame, control, t0)
         self._fresh_fix = False
         if self._tracker is not None:
-            left = control.time_left_s(frame.capture_usec)
-            return self._track(frame, t0, None if left is None else t0 + left - _SEND_MARGIN_S)
+            left = control.time_left_s(frame.capture_usec)  # read beside perf_counter: the two clocks meet here
+            return self._track(frame, t0, None if left is None else time.perf_counter() + left - _SEND_MARGIN_S)
         return self._acquire(frame, control, t0)
 
     def reset(self) -> None:
