@@ -301,6 +301,13 @@ class KeyframeRequest:
     guide: Pyramid
 
 
+def horizontal_axes(down: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two orthonormal vectors (3,) spanning the plane normal to ``down`` (unit, map frame)."""
+    e1 = np.cross(down, [0.0, 0.0, 1.0] if abs(down[2]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(down, e1)
+
+
 def pose_difference(c2w_a: np.ndarray, c2w_b: np.ndarray) -> tuple[float, float]:
     """Distance (metres) between the camera centres and rotation angle (degrees) between two
     metric c2w (3, 4). The angle is ``2 asin(|R_a - R_b|_F / sqrt(8))`` (exact, and stable for
@@ -550,17 +557,24 @@ class Tracker:
         t0 = time.perf_counter()
         self._install(keyframe, None)  # no fall-back to the keyframe the track had failed on
         self._history.clear()  # the relocated pose starts a new odometry window
+        candidates = self.relocation_candidates(t_us, pyramid, prediction)
+        best = min(range(len(candidates)), key=lambda i: (not candidates[i][0], candidates[i][1].rms, i))  # passing first, then the lowest RMS
+        return self._accept(t_us, pyramid, prediction, candidates[best][1], self.config.relocate_radius_m,
+                            {"align": time.perf_counter() - t0}, renew=True)
+
+    def relocation_candidates(self, t_us: int, pyramid: Pyramid, prediction: Prediction) -> list[tuple[bool, AlignResult]]:
+        """The frame aligned to the current keyframe from each of :meth:`relocate`'s starts
+        (the prediction first), with whether each fit passes the gate widened by
+        ``relocate_radius_m``; the state is left as it was."""
         gravity = gravity_prior(self.motion, self.config, t_us)
         height = self._height_prior(t_us, prediction)
-        radius = self.config.relocate_radius_m
-        candidates = []
+        out = []
         for offset in self._search_offsets():
             start = prediction.c2w.copy()
             start[:, 3] += offset
-            result = align(keyframe, pyramid, self.camera, start, self.exposure, self.config.align, gravity, None, height)
-            candidates.append((bool(self._gate(result, self._covariance(result), prediction, radius)), result.rms, len(candidates), result))
-        best = min(candidates, key=lambda c: c[:3])[3]  # passing the gate first, then the lowest RMS
-        return self._accept(t_us, pyramid, prediction, best, radius, {"align": time.perf_counter() - t0}, renew=True)
+            result = align(self.keyframe, pyramid, self.camera, start, self.exposure, self.config.align, gravity, None, height)
+            out.append((not self._gate(result, self._covariance(result), prediction, self.config.relocate_radius_m), result))
+        return out
 
     def _height_prior(self, t_us: int, prediction: Prediction) -> HeightPrior | None:
         """The camera-height prior at ``t_us`` (see the module docstring), or ``None`` when the
@@ -576,10 +590,7 @@ class Tracker:
         """Start offsets (metric DRB metres) of :meth:`relocate`: the prediction first, then a
         square grid in the map's horizontal plane within ``relocate_radius_m``."""
         cfg = self.config
-        down = self.motion.r_ned_drb[2]
-        e1 = np.cross(down, [0.0, 0.0, 1.0] if abs(down[2]) < 0.9 else [1.0, 0.0, 0.0])
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(down, e1)
+        e1, e2 = horizontal_axes(self.motion.r_ned_drb[2])
         n = int(cfg.relocate_radius_m // cfg.relocate_spacing_m)
         steps = cfg.relocate_spacing_m * np.arange(-n, n + 1)
         grid = [a * e1 + b * e2 for a in steps for b in steps if np.hypot(a, b) <= cfg.relocate_radius_m + 1e-9]

@@ -6,25 +6,18 @@ Run from the repository root: .venv/bin/python docs/results/demo-flight/replay/r
 Frames: the demo camera (its render scale, JPEG q90), simulated autopilot (demo emulator errors), keyframe
 requests rendered at once but installed `lag` frames later (the daemon's worker lag). Starts at truth.
 Prints per-frame events and a summary: raw error mean/max, fail streaks (>=3 = rule-9 gap at 15 Hz)."""
-import sys, json, tomllib, time, dataclasses, numpy as np, torch, cv2
+import sys, json, time, numpy as np, torch, cv2
 from pathlib import Path
-sys.path.insert(0, str(Path(__file__).resolve().parents[4]))
-from latitude_edge.config import load_config
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from scene import DemoScene, FRAME_US
 from latitude_edge.commands.demo import PRERENDER_SCALE
 from latitude_edge.sim.city import City
 from latitude_edge.sim.world import flight_lighting, CITY_SEED, CITY_PRESET
-from latitude_edge.sim.mission import mission
-from latitude_edge.sim.vehicle import fly
-from latitude_edge.sim.camera_publisher import camera_c2w
 from latitude_edge.sim.camera_view import render_view
-from latitude_edge.maps.tile_pack import TileStore
-from latitude_edge.pipeline.map_view import MapView
-from latitude_edge.pipeline.options import parse_options
-from latitude_edge.tracking import render_keyframe, Tracker
 from latitude_edge.tracking.aligner import GravityPrior, align
 from latitude_edge.tracking.motion_model import SOURCE_ATTITUDE, SOURCE_HOLD, SOURCE_POSITION, Prediction
 from latitude_edge.tracking.tracker import pose_difference
-from latitude_edge.benchmark.autopilot_feed import TrackAutopilot, AutopilotNoise
+from latitude_edge.benchmark.autopilot_feed import AutopilotNoise
 torch.set_num_threads(1)
 a = dict(x.split("=", 1) for x in sys.argv[1:])
 t0, t1 = float(a.get("t0", 40)), float(a.get("t1", 50))
@@ -32,17 +25,9 @@ lag, seed, patches = int(a.get("lag", 7)), int(a.get("seed", 0)), int(a.get("pat
 scale = float(a.get("scale", PRERENDER_SCALE))  # the camera's render scale
 verbose = int(a.get("v", 0))
 over = json.loads(a.get("tracker", "{}"))
-assets = Path(__file__).resolve().parents[4] / "latitude_edge" / "assets" / "demo"
-cfg = load_config(assets / "latitude-edge.toml")
-po = parse_options(tomllib.loads((assets / "latitude-edge.toml").read_text())["localiser"]["options"], assets.resolve())
-tc = dataclasses.replace(po.tracker, renew_inline=False, keyframe=dataclasses.replace(po.tracker.keyframe, patches=patches), **over)
-cam = cfg.camera.to_camera(); geo = cfg.geo_reference.to_geo_reference()
-traj = fly(mission("demo"))
-P = 66_667
+scene = DemoScene(patches, over)
+po, tc, cam, c2w = scene.options, scene.tracker_config, scene.camera, scene.c2w
 ticks = list(range(int(round(t0 * 15)), int(round(t1 * 15)) + 1))
-def c2w(k):
-    s = traj.state(k * P)
-    return camera_c2w(s.position_ned_m, s.r_ned_body, cfg.mount, geo)
 WORK = Path(a.get("work", "/tmp/latitude-replay")); WORK.mkdir(parents=True, exist_ok=True)
 cache = WORK / f"frames_{t0:g}_{t1:g}_s{scale:g}.npz"
 if cache.exists():
@@ -55,10 +40,7 @@ else:
         ok, buf = cv2.imencode(".jpg", cv2.cvtColor(im, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 90])
         imgs[str(k)] = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     np.savez(cache, **imgs)
-store = TileStore(po.map_dir, po.tile_cache_bytes)
-r = po.refine
-view = MapView(store, po.max_footprint_m, po.keyframe_samples or (r.coarse_samples, r.fine_samples))
-truths = [c2w(k) for k in ticks]; times = [k * P for k in ticks]
+truths = [c2w(k) for k in ticks]; times = [k * FRAME_US for k in ticks]
 app_file = Path(a.get("app_file", str(WORK / "app_78.npy")))
 if a.get("app", "fix") != "fix":
     appearance = int(a["app"])
@@ -67,20 +49,15 @@ elif app_file.exists():
 else:  # what the daemon's global fix would give at this frame: the refinement's appearance from the truth
     from latitude_edge.refine import refine_pose
     from latitude_edge.pipeline.global_fix import refined_appearance
-    tiles = view.tiles_near(cam, truths[0], po.prior_uncertainty_m)
-    rend, _ = view.renderers(tiles)
+    rend, _ = scene.view.renderers(scene.view.tiles_near(cam, truths[0], po.prior_uncertainty_m))
     img0 = imgs[str(ticks[0])].astype(np.float32) / 255.0
     res = refine_pose(img0, cam, truths[0], rend, po.refine)
     appearance = refined_appearance(res)
     np.save(app_file, appearance.detach().numpy())
     print("fix appearance refined; final pose err", pose_difference(res.c2w, truths[0]))
-def source(camera, pose, guide):
-    tiles = view.tiles_near(camera, pose, tc.renew_translation_m)
-    _, rend = view.renderers(tiles)
-    return render_keyframe(rend, camera, pose, guide, appearance, tc.keyframe)
 noise = AutopilotNoise(**json.loads(a.get("noise", "{}")))
-ap = TrackAutopilot(np.asarray(cfg.geo_reference.r_ned_drb), np.asarray(cfg.mount.r_body_camera), noise).simulate(truths, times, seed)
-tracker = Tracker(cam, source, tc, TrackAutopilot(np.asarray(cfg.geo_reference.r_ned_drb), np.asarray(cfg.mount.r_body_camera)).motion_model())
+ap = scene.autopilot(noise).simulate(truths, times, seed)
+tracker = scene.tracker(appearance)
 ap.feed(tracker.motion, 0)
 tracker.start(times[0], imgs[str(ticks[0])], truths[0])
 pending = None  # (install at frame index, keyframe)
@@ -99,7 +76,7 @@ for i in range(1, len(ticks)):
     out = tracker.track(times[i], imgs[str(ticks[i])])
     if out.keyframe_requested or (tracker.request is not None and pending is None):
         req = tracker.request
-        pending = (i + lag, source(cam, req.c2w, req.guide), i)
+        pending = (i + lag, tracker.source(cam, req.c2w, req.guide), i)
         # the daemon's worker clears the request when it installs; keep it set until then
     e = pose_difference(out.c2w if out.ok else out.candidate_c2w, truths[i])[0]  # the accepted pose (a second view may move it)
     ep = pose_difference(out.prediction.c2w, truths[i])[0]
