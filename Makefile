@@ -35,7 +35,9 @@ demo: $(STAMP)
 	fi
 
 # Rebuilds the demo map from scratch: survey, test flight, video (bench refine-vs-track), Mega-NeRF cells (edge profile), tile pack.
-# The training settings are the ones the committed map was built with (docs/results/demo-map/).
+# The training settings are the ones the committed map was built with (docs/results/demo-map/); since session 13 the
+# four cells train two at a time in two worker processes (--workers 2: 1.5x the steps per second; the committed map was
+# trained one cell after the other on two threads, so a rebuild differs from it in rounding and random draws only).
 # Then the demo regressor on that map, with the settings it was built with (docs/results/demo-regressor/).
 demo-assets: $(STAMP)
 	rm -rf $(RUNS)/survey-seed0 $(RUNS)/testflight-seed0 $(RUNS)/demo-map-ckpt $(DEMO)/map
@@ -44,7 +46,7 @@ demo-assets: $(STAMP)
 	rm -rf $(RUNS)/video-demo-seed0 && $(BIN)/latitude-export synth --seed 0 --preset default --kind video --like $(RUNS)/survey-seed0 --out $(RUNS)/video-demo-seed0
 	$(BIN)/latitude-export train-nerf --data $(RUNS)/survey-seed0 --grid 2 2 --profile edge --out $(RUNS)/demo-map-ckpt \
 	  --iterations 26000 --batch-rays 512 --lr 5e-3 --depth-guided 8 8 --bf16 --pixels-per-image 30000 \
-	  --assign-samples 64 --threads 2 --eval-every 2000 --checkpoint-every 2000 --samples 64 64
+	  --assign-samples 64 --threads 2 --workers 2 --eval-every 2000 --checkpoint-every 2000 --samples 64 64
 	$(BIN)/latitude-export pack --checkpoint $(RUNS)/demo-map-ckpt --out $(DEMO)/map --tile-size 200
 	mkdir -p docs/results/demo-map
 	cp $(RUNS)/demo-map-ckpt/report.md $(RUNS)/demo-map-ckpt/report.json $(RUNS)/demo-map-ckpt/val_views.png \

@@ -1,12 +1,21 @@
-"""Training a tiny map on the small survey: held-out PSNR must rise well above the first step's."""
+"""Training a tiny map on the small survey: held-out PSNR must rise well above the first step's;
+cells trained in worker processes, or killed and resumed, end bit-identical to one uninterrupted run."""
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import pytest
+import torch
+from safetensors.torch import load_file
 
+from latitude_edge.dataset import load_dataset
 from latitude_export.cli import main as export_main
+from latitude_export.commands.train_nerf import _describe
+from latitude_export.nerf_training.resume import STATE_FORMAT, read_cell_record, write_state
+from latitude_export.nerf_training.trainer import (SectionTimer, TrainSettings, _settings_json, build_cell_rays, train_cell,
+                                                    train_cells)
 
 
 @pytest.mark.slow
@@ -31,3 +40,89 @@ def test_train_nerf_small_survey_improves_val_psnr(small_survey, tmp_path):
 def test_train_nerf_refuses_dataset_without_altitude_range(tmp_path):
     rc = export_main(["train-nerf", "--data", str(tmp_path / "missing"), "--grid", "1", "1", "--out", str(tmp_path / "o")])
     assert rc == 2
+
+
+def _tiny_run(small_survey, out, workers: int, interrupt_after: int | None = None):
+    """Train the 2x1 small-survey map for 120 steps per cell (checkpoints every 60); with
+    ``interrupt_after``, cell 0 is first stopped mid-run as a killed process would be."""
+    dataset = load_dataset(small_survey)
+    description = _describe(argparse.Namespace(altitude_range=None, samples=[8, 8], profile="edge", grid=[2, 1],
+                                               boundary_margin=1.15), dataset)
+    settings = TrainSettings(iterations=120, batch_rays=128, lr=5e-3, depth_weight=0.01, eval_every=60, checkpoint_every=60,
+                             pixels_per_image=1500, assign_samples=16, eval_rays=256, bf16=True, depth_guided=(4, 4))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the same reductions in this process and in the workers
+    if interrupt_after is not None:
+        class Killed(Exception):
+            pass
+
+        def stop(c, step, loss, p):
+            if step > interrupt_after:
+                raise Killed
+        rays = build_cell_rays(dataset, description, settings, SectionTimer(), log=lambda m: None, show=False)
+        out.mkdir(parents=True)
+        write_state(out, {"format": STATE_FORMAT, "settings": _settings_json(settings)})
+        with pytest.raises(Killed):
+            train_cell(0, rays, description, settings, out, stop, log=lambda m: None)
+        assert read_cell_record(out, 0)["step"] == 60  # the resume starts from the checkpoint, not from scratch
+    try:
+        return train_cells(dataset, description, out, settings, log=lambda m: None, workers=workers)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _cell_tensors(out):
+    return [load_file(str(out / "cells" / f"cell_{c}.safetensors")) for c in range(2)]
+
+
+@pytest.mark.slow
+def test_train_cells_in_two_workers_and_after_a_kill_match_one_uninterrupted_process(small_survey, tmp_path):
+    one = _tiny_run(small_survey, tmp_path / "one", workers=1)
+    two = _tiny_run(small_survey, tmp_path / "two", workers=2)
+    resumed = _tiny_run(small_survey, tmp_path / "resumed", workers=1, interrupt_after=70)
+    assert two["workers"] == 2 and set(two["cells"]) == {"0", "1"}
+    reference = _cell_tensors(tmp_path / "one")
+    for run in ("two", "resumed"):
+        for c, (a, b) in enumerate(zip(reference, _cell_tensors(tmp_path / run))):
+            assert a.keys() == b.keys()
+            for name in a:
+                assert torch.equal(a[name], b[name]), f"{run}: cell {c} {name} differs from the one-process run"
+    for run in (two, resumed):
+        for c in ("0", "1"):
+            assert run["cells"][c]["val_psnr"] == one["cells"][c]["val_psnr"]
+            assert run["cells"][c]["step"] == 120
+    assert one["cells"]["0"]["val_psnr"][-1][1] > one["cells"]["0"]["val_psnr"][0][1]  # it trained
+
+
+def test_train_cells_refuses_an_older_or_other_training_state(small_survey, tmp_path):
+    dataset = load_dataset(small_survey)
+    description = _describe(argparse.Namespace(altitude_range=None, samples=[8, 8], profile="edge", grid=[1, 1],
+                                               boundary_margin=1.15), dataset)
+    out = tmp_path / "old"
+    write_state(out, {"settings": {}, "cells": {}})
+    with pytest.raises(ValueError, match="older trainer"):
+        train_cells(dataset, description, out, TrainSettings(iterations=1))
+    out = tmp_path / "other"
+    write_state(out, {"format": STATE_FORMAT, "settings": {"iterations": 7}})
+    with pytest.raises(ValueError, match="other settings"):
+        train_cells(dataset, description, out, TrainSettings(iterations=1))
+
+
+@pytest.mark.slow
+def test_a_failing_worker_stops_the_run_with_its_error(small_survey, tmp_path):
+    import shutil
+
+    data = tmp_path / "survey"
+    shutil.copytree(small_survey, data)
+    dataset = load_dataset(data)
+    description = _describe(argparse.Namespace(altitude_range=None, samples=[8, 8], profile="edge", grid=[2, 1],
+                                               boundary_margin=1.15), dataset)
+    next((data / "train" / "rgbs").iterdir()).unlink()  # the workers load the dataset again and cannot read it
+    with pytest.raises(RuntimeError, match=r"training worker \d failed on cell None:\n(.|\n)*rgbs"):
+        train_cells(dataset, description, tmp_path / "map", TrainSettings(iterations=5, pixels_per_image=100), workers=2)
+
+
+def test_train_nerf_refuses_a_worker_count_below_one(tmp_path, capsys):
+    rc = export_main(["train-nerf", "--data", str(tmp_path), "--grid", "1", "1", "--out", str(tmp_path / "o"), "--workers", "0"])
+    assert rc == 2
+    assert "--workers: expected a positive count" in capsys.readouterr().err

@@ -56,11 +56,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="spread of the surface samples, metres")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default: torch's; 1 is faster when other work shares the cores)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="cells trained at once, each in its own process with THREADS / WORKERS torch threads "
+                        "(2 on two cores: about 1.5x the steps per second of one process with two threads)")
     p.add_argument("--seed", type=int, default=0)
 
 
 def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
+    if args.workers < 1:
+        raise UserError(f"--workers: expected a positive count of worker processes, got {args.workers}")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     try:
@@ -76,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
                              depth_guided=tuple(args.depth_guided) if args.depth_guided else None,
                              depth_guided_sigma_m=args.depth_guided_sigma)
     try:
-        training = train_cells(dataset, description, args.out, settings)
+        training = train_cells(dataset, description, args.out, settings, workers=args.workers)
     except ValueError as e:
         raise UserError(str(e)) from None
     description, model = load_map_checkpoint(args.out)

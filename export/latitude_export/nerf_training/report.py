@@ -52,7 +52,11 @@ def write_report(out_dir: Path, training: dict[str, Any], views: list[ViewResult
     timing = training.get("timing_s", {})
     if timing:
         total = sum(timing.values())
-        lines += ["", "## Where the time went", "", "| section | seconds | share |", "|---|---|---|"]
+        workers = training.get("workers", 1)
+        lines += ["", "## Where the time went", ""]
+        if workers > 1:
+            lines += [f"Seconds summed over the {workers} worker processes that trained cells at once.", ""]
+        lines += ["| section | seconds | share |", "|---|---|---|"]
         lines += [f"| {k} | {v:.1f} | {100 * v / total:.0f} % |" for k, v in sorted(timing.items(), key=lambda kv: -kv[1])]
     (out_dir / "report.md").write_text("\n".join(lines) + "\n")
     if views:

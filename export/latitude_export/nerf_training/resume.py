@@ -1,4 +1,16 @@
-"""Resumable training state without pickle: Adam moments as safetensors, counters as JSON."""
+"""Resumable training state without pickle: weights and Adam moments as safetensors, counters as JSON.
+
+Layout inside a training output directory::
+
+    train_state.json                 {"format": STATE_FORMAT, "settings": ..., and when done:
+                                      "cells": {c: record}, "timing_s": ..., "workers": N}
+    resume/cell_<c>.json             cell c's record (step, curves, field SHA-256, Adam scalars)
+    resume/cell_<c>_field.safetensors  cell c's weights at that step
+    resume/cell_<c>_adam.safetensors   its Adam moments
+
+Each cell's files are written only by the process training it, the record last (atomically),
+so cells trained at once in several processes never write the same file.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +22,23 @@ import torch
 from safetensors.torch import load_file, save_file
 
 STATE_FILE = "train_state.json"
+#: Training-state layout written by this module (per-cell records).
+STATE_FORMAT = "latitude-export-train-state/2"
+
+
+def cell_record_path(directory: Path, c: int) -> Path:
+    """Cell ``c``'s record inside a training output ``directory``."""
+    return directory / "resume" / f"cell_{c}.json"
+
+
+def cell_field_path(directory: Path, c: int) -> Path:
+    """Cell ``c``'s checkpointed field weights."""
+    return directory / "resume" / f"cell_{c}_field.safetensors"
+
+
+def cell_adam_path(directory: Path, c: int) -> Path:
+    """Cell ``c``'s checkpointed Adam moments."""
+    return directory / "resume" / f"cell_{c}_adam.safetensors"
 
 
 def save_optimizer(path: Path, optimizer: torch.optim.Adam, names: list[str]) -> dict[str, Any]:
@@ -50,7 +79,11 @@ def load_optimizer(path: Path, optimizer: torch.optim.Adam, names: list[str], sc
 
 def read_state(directory: Path) -> dict[str, Any] | None:
     """The training state JSON of ``directory``, or ``None`` when training has not started."""
-    path = directory / STATE_FILE
+    return read_state_file(directory / STATE_FILE)
+
+
+def read_state_file(path: Path) -> dict[str, Any] | None:
+    """One state JSON file, or ``None`` when it does not exist; a clear error when it is not JSON."""
     if not path.exists():
         return None
     try:
@@ -61,6 +94,21 @@ def read_state(directory: Path) -> dict[str, Any] | None:
 
 def write_state(directory: Path, state: dict[str, Any]) -> None:
     """Atomically replace the training state JSON of ``directory``."""
-    tmp = directory / (STATE_FILE + ".tmp")
-    tmp.write_text(json.dumps(state, indent=1))
-    tmp.replace(directory / STATE_FILE)
+    _write_atomic(directory / STATE_FILE, state)
+
+
+def _write_atomic(path: Path, document: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(document, indent=1))
+    tmp.replace(path)
+
+
+def read_cell_record(directory: Path, c: int) -> dict[str, Any] | None:
+    """Cell ``c``'s record, or ``None`` when that cell has not reached a checkpoint."""
+    return read_state_file(cell_record_path(directory, c))
+
+
+def write_cell_record(directory: Path, c: int, record: dict[str, Any]) -> None:
+    """Atomically replace cell ``c``'s record."""
+    _write_atomic(cell_record_path(directory, c), record)

@@ -4,9 +4,11 @@ Each cell is trained independently as a single NeRF on the rays assigned to it
 (:mod:`.cell_assignment`), with Adam and upstream's exponential learning-rate decay
 (``lr * decay^(step / iterations)``), stratified jitter and sigma noise (training mode), the
 appearance embedding of each ray's image, and optionally an L1 depth term (metres) when the
-dataset has depth. Training state is checkpointed every ``checkpoint_every`` steps and a killed
-run resumes where it stopped with identical random draws (the generator is reseeded at every
-checkpoint boundary from (seed, cell, step)).
+dataset has depth. Cells are trained one after the other in this process, or several at once in
+worker processes (:mod:`.parallel`). Each cell's state (weights, Adam moments, record) is
+checkpointed every ``checkpoint_every`` steps into its own files (:mod:`.resume`), and a killed
+run resumes where it stopped with identical random draws; the map checkpoint is written when
+every cell is done.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ import numpy as np
 import torch
 
 from latitude_edge.dataset import Dataset
-from latitude_edge.maps.checkpoint import load_map_checkpoint, save_map_checkpoint
+from latitude_edge.maps.checkpoint import save_map_checkpoint
+from latitude_edge.maps.files import load_cell, save_cell
 from latitude_edge.maps.description import MapDescription
 from latitude_edge.nerf.config import CellLayout
 from latitude_edge.nerf.field import MegaNeRFField
@@ -36,7 +39,8 @@ from latitude_edge.nerf.renderer import render_rays
 from .cell_assignment import assign_rays
 from .depth_guided import render_depth_guided
 from .ray_table import RayTable, build_ray_table
-from .resume import load_optimizer, read_state, save_optimizer, write_state
+from .resume import (STATE_FORMAT, cell_adam_path, cell_field_path, load_optimizer, read_cell_record, read_state,
+                     save_optimizer, write_cell_record, write_state)
 
 
 @dataclass(frozen=True)
@@ -128,83 +132,111 @@ def _eval_psnr(model: MegaNeRF, rays: RayTable, description: MapDescription, set
     return psnr(float(mse))
 
 
-def train_cells(dataset: Dataset, description: MapDescription, out_dir: Path, settings: TrainSettings,
-                log: Callable[[str], None] = lambda m: print(m, file=sys.stderr)) -> dict[str, Any]:
-    """Train every cell of ``description`` on ``dataset``; write checkpoints into ``out_dir``.
+@dataclass
+class CellRays:
+    """The rays every cell trains and is scored on: ``table`` (training rays of the train
+    images and the val images' left halves) and ``val_table`` (the val right halves), with their
+    ``(R, cells)`` bool cell assignments (upstream's, :mod:`.cell_assignment`)."""
 
-    Resumes from ``out_dir`` when it holds a training state. Returns the per-cell training
-    record (loss and held-out PSNR curves, ray counts, wall time per section).
-    """
-    out_dir.mkdir(parents=True, exist_ok=True)
-    timer = SectionTimer()
+    table: RayTable
+    assignment: torch.Tensor
+    val_table: RayTable
+    val_assignment: torch.Tensor
+
+
+def build_cell_rays(dataset: Dataset, description: MapDescription, settings: TrainSettings, timer: SectionTimer,
+                    log: Callable[[str], None], show: bool = True) -> CellRays:
+    """Ray tables and cell assignments; deterministic in ``settings.seed``, so every worker
+    process that builds them gets the same rays. ``show``: a progress line on stderr."""
     rng = np.random.default_rng(settings.seed)
     train_records = list(dataset.split("train")) + list(dataset.split("val"))
     parts = ["all"] * len(dataset.split("train")) + ["left"] * len(dataset.split("val"))
     with timer("ray_table"):
         log(f"building rays from {len(train_records)} images")
         table = build_ray_table(dataset, train_records, parts, settings.pixels_per_image, rng,
-                                lambda i, n: _progress(f"rays: image {i}/{n}"))
+                                (lambda i, n: _progress(f"rays: image {i}/{n}")) if show else None)
         val_table = build_ray_table(dataset, dataset.split("val"), ["right"] * len(dataset.split("val")),
                                     settings.pixels_per_image, rng)
-        print(file=sys.stderr)
+        if show:
+            print(file=sys.stderr)
     layout = description.layout
     with timer("cell_assignment"):
         log(f"assigning {len(table)} rays to {layout.cell_count} cells ({settings.assign_samples} samples per ray)")
         assignment = assign_rays(table.origins, table.dirs, description.sampling, layout, settings.assign_samples)
         val_assignment = assign_rays(val_table.origins, val_table.dirs, description.sampling, layout, settings.assign_samples)
-
-    state = read_state(out_dir)
-    if state is not None:
-        if state.get("settings") != _settings_json(settings):
-            raise ValueError(f"{out_dir}: holds a run with other settings; use a new --out or the same settings to resume")
-        _, model = load_map_checkpoint(out_dir)
-        log(f"resuming: {state['cells']}")
-    else:
-        torch.manual_seed(settings.seed)
-        model = MegaNeRF(layout, [MegaNeRFField(f) for f in description.fields])
-        state = {"settings": _settings_json(settings), "cells": {}}
-    for c in range(layout.cell_count):
-        _train_cell(c, model, table, assignment[:, c], val_table, val_assignment[:, c], description, settings,
-                    out_dir, state, timer, rng, log)
-    state["timing_s"] = dict(timer.seconds)
-    save_map_checkpoint(out_dir, description, model)
-    write_state(out_dir, state)
-    return state
+    return CellRays(table, assignment, val_table, val_assignment)
 
 
-def _settings_json(settings: TrainSettings) -> dict[str, Any]:
-    return json.loads(json.dumps(asdict(settings)))
+def initial_field(description: MapDescription, settings: TrainSettings, c: int) -> MegaNeRFField:
+    """Cell ``c``'s freshly initialised field: all cells are built in layout order from
+    ``settings.seed``, so a cell starts the same whichever process trains it."""
+    torch.manual_seed(settings.seed)
+    return [MegaNeRFField(f) for f in description.fields][c]
 
 
-def _train_cell(c: int, model: MegaNeRF, table: RayTable, mask: torch.Tensor, val_table: RayTable, val_mask: torch.Tensor,
-                description: MapDescription, settings: TrainSettings, out_dir: Path, state: dict[str, Any],
-                timer: SectionTimer, rng: np.random.Generator, log: Callable[[str], None]) -> None:
-    record = state["cells"].setdefault(str(c), {"step": 0, "loss": [], "val_psnr": [], "rays": int(mask.sum())})
+#: Progress of one cell: ``(cell, steps done, loss, train PSNR dB)``.
+Progress = Callable[[int, int, float, float], None]
+
+
+def print_progress(description: MapDescription, settings: TrainSettings) -> Progress:
+    """A :data:`Progress` that rewrites one stderr line with the step rate and ETA of the cell."""
+    t0: dict[int, tuple[float, int]] = {}
+
+    def show(c: int, done: int, loss: float, train_psnr: float) -> None:
+        start_time, start_step = t0.setdefault(c, (time.perf_counter(), done))
+        rate = (done - start_step) / max(time.perf_counter() - start_time, 1e-9)
+        eta = (settings.iterations - done) / max(rate, 1e-9)
+        _progress(f"cell {c + 1}/{description.cell_count} step {done}/{settings.iterations} "
+                  f"loss {loss:.4f} train PSNR {train_psnr:.2f} dB  {rate:.1f} it/s  ETA {eta / 60:.1f} min")
+    return show
+
+
+def train_cell(c: int, rays: CellRays, description: MapDescription, settings: TrainSettings, out_dir: Path,
+               progress: Progress, log: Callable[[str], None]) -> dict[str, Any]:
+    """Train cell ``c`` to ``settings.iterations`` steps, resuming from its files in ``out_dir``.
+
+    Every ``checkpoint_every`` steps (and at the end) the cell's field weights, Adam moments and
+    record (:mod:`.resume`) are written; a killed run resumes with identical random draws (the
+    sampling generator and torch's global one, which the sigma noise uses, are reseeded at every
+    checkpoint boundary from (seed, cell, step)). Returns the record: ``step``, ``rays``,
+    ``loss`` ``[step, loss, train PSNR]``, ``val_psnr`` ``[step, dB]`` on up to ``eval_rays``
+    held-out rays, ``field_sha256``, ``timing_s`` per section (summed over resumes).
+    """
+    config = description.fields[c]
+    record = read_cell_record(out_dir, c)
+    field = initial_field(description, settings, c)
+    if record is None:
+        record = {"step": 0, "loss": [], "val_psnr": [], "rays": int(rays.assignment[:, c].sum()), "timing_s": {}}
+    elif record["step"] > 0:
+        field.load_state_dict(load_cell(cell_field_path(out_dir, c), config, record["field_sha256"]).state_dict())
     if record["step"] >= settings.iterations:
-        return
-    rays_idx = torch.nonzero(mask).flatten()
+        return record
+    timer = SectionTimer()
+    rays_idx = torch.nonzero(rays.assignment[:, c]).flatten()
     if rays_idx.numel() == 0:
         log(f"cell {c}: no training rays; left at its initialisation")
         record["step"] = settings.iterations
-        return
-    val_idx = torch.nonzero(val_mask).flatten()
+        _save_cell_state(out_dir, c, field, None, [], record, timer)
+        return record
+    val_idx = torch.nonzero(rays.val_assignment[:, c]).flatten()
     if val_idx.numel() > settings.eval_rays:
-        val_idx = val_idx[torch.from_numpy(np.sort(rng.choice(val_idx.numel(), settings.eval_rays, replace=False)))]
-    val_rays = val_table.select(val_idx)
-    field = model.cells[c]
+        pick = np.random.default_rng([settings.seed, c]).choice(val_idx.numel(), settings.eval_rays, replace=False)
+        val_idx = val_idx[torch.from_numpy(np.sort(pick))]
+    val_rays = rays.val_table.select(val_idx)
     field.train()
     cell_model = _single_cell(description.layout, c, field)
     names = [n for n, _ in field.named_parameters()]
     optimizer = torch.optim.Adam(field.parameters(), lr=settings.lr)
-    resume_file = out_dir / "resume" / f"cell_{c}_adam.safetensors"
     if record["step"] > 0:
-        load_optimizer(resume_file, optimizer, names, record["optimizer"])
+        load_optimizer(cell_adam_path(out_dir, c), optimizer, names, record["optimizer"])
     gamma = settings.lr_decay_factor ** (1 / settings.iterations)
     generator = torch.Generator()
-    first_step, t0 = record["step"], time.perf_counter()  # the rate counts from here, not from the last checkpoint
+    first_step = record["step"]
     for step in range(first_step, settings.iterations):
         if step % settings.checkpoint_every == 0 or step == first_step:
-            generator.manual_seed(settings.seed * 1_000_003 + c * 7919 + step)
+            block_seed = settings.seed * 1_000_003 + c * 7919 + step
+            generator.manual_seed(block_seed)
+            torch.manual_seed(block_seed)  # the field's sigma noise draws from the global generator
         if step % settings.eval_every == 0:
             with timer("eval"):
                 field.eval()
@@ -212,7 +244,7 @@ def _train_cell(c: int, model: MegaNeRF, table: RayTable, mask: torch.Tensor, va
                 field.train()
         with timer("batch"):
             pick = rays_idx[torch.randint(rays_idx.numel(), (settings.batch_rays,), generator=generator)]
-            batch = table.select(pick)
+            batch = rays.table.select(pick)
         with timer("forward"):
             loss, mse = _ray_loss(cell_model, batch, description, settings, training=True, generator=generator)
         with timer("backward"):
@@ -225,18 +257,79 @@ def _train_cell(c: int, model: MegaNeRF, table: RayTable, mask: torch.Tensor, va
         if step % 50 == 0:
             loss_value, mse_value = loss.detach().item(), mse.detach().item()
             record["loss"].append([step, loss_value, psnr(mse_value)])
-            rate = (step + 1 - first_step) / max(time.perf_counter() - t0, 1e-9)
-            eta = (settings.iterations - step - 1) / max(rate, 1e-9)
-            _progress(f"cell {c + 1}/{description.cell_count} step {step + 1}/{settings.iterations} "
-                      f"loss {loss_value:.4f} train PSNR {psnr(mse_value):.2f} dB  {rate:.1f} it/s  ETA {eta / 60:.1f} min")
+            progress(c, step + 1, loss_value, psnr(mse_value))
         done = step + 1
+        if done == settings.iterations:
+            field.eval()
+            record["val_psnr"].append([settings.iterations, _eval_psnr(cell_model, val_rays, description, settings)])
         if done % settings.checkpoint_every == 0 or done == settings.iterations:
-            with timer("checkpoint"):
-                record["step"] = done
-                record["optimizer"] = save_optimizer(resume_file, optimizer, names)
-                save_map_checkpoint(out_dir, description, model)
-                write_state(out_dir, state)
-    field.eval()
-    record["val_psnr"].append([settings.iterations, _eval_psnr(cell_model, val_rays, description, settings)])
-    print(file=sys.stderr)
+            record["step"] = done
+            _save_cell_state(out_dir, c, field, optimizer, names, record, timer)
     log(f"cell {c}: {record['rays']} rays, held-out PSNR {record['val_psnr'][0][1]} -> {record['val_psnr'][-1][1]}")
+    return record
+
+
+def _save_cell_state(out_dir: Path, c: int, field: MegaNeRFField, optimizer: torch.optim.Adam | None, names: list[str],
+                     record: dict[str, Any], timer: SectionTimer) -> None:
+    """Field, Adam and record of cell ``c``; the record last, so it names complete files."""
+    with timer("checkpoint"):
+        record["field_sha256"] = save_cell(cell_field_path(out_dir, c), field)
+        if optimizer is not None:
+            record["optimizer"] = save_optimizer(cell_adam_path(out_dir, c), optimizer, names)
+    timing = record["timing_s"]
+    for name, seconds in timer.seconds.items():
+        timing[name] = timing.get(name, 0.0) + seconds
+    timer.seconds.clear()
+    write_cell_record(out_dir, c, record)
+
+
+def train_cells(dataset: Dataset, description: MapDescription, out_dir: Path, settings: TrainSettings,
+                log: Callable[[str], None] = lambda m: print(m, file=sys.stderr), workers: int = 1) -> dict[str, Any]:
+    """Train every cell of ``description`` on ``dataset``; write the map checkpoint into ``out_dir``.
+
+    ``workers`` > 1 trains that many cells at once, each in its own process (:mod:`.parallel`)
+    with ``torch.get_num_threads() // workers`` threads (at least 1); the cells' results do not
+    depend on which process trained them. Resumes from ``out_dir`` when it holds a training state
+    of the same settings (whatever ``workers`` was). Returns the training record: settings,
+    per-cell records (:func:`train_cell`), wall time per section summed over the processes, and
+    ``workers``.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    state = read_state(out_dir)
+    if state is None:
+        state = {"format": STATE_FORMAT, "settings": _settings_json(settings)}
+        write_state(out_dir, state)
+    elif state.get("format") != STATE_FORMAT:
+        raise ValueError(f"{out_dir}: holds a training state of an older trainer (no per-cell records); use a new --out")
+    elif state.get("settings") != _settings_json(settings):
+        raise ValueError(f"{out_dir}: holds a run with other settings; use a new --out or the same settings to resume")
+    cells = range(description.cell_count)
+    done = [c for c in cells if (r := read_cell_record(out_dir, c)) is not None and r["step"] >= settings.iterations]
+    if done:
+        log(f"resuming: cells {done} done")
+    timing: dict[str, float] = defaultdict(float)
+    if workers > 1:
+        from .parallel import train_in_workers  # spawns processes: only when asked for
+        records, build_s = train_in_workers(dataset, description, out_dir, settings, workers, log)
+    else:
+        timer = SectionTimer()
+        rays = build_cell_rays(dataset, description, settings, timer, log)
+        show = print_progress(description, settings)
+
+        def cell_log(message: str) -> None:
+            print(file=sys.stderr)  # ends the progress line
+            log(message)
+        records = {c: train_cell(c, rays, description, settings, out_dir, show, cell_log) for c in cells}
+        build_s = dict(timer.seconds)
+    for seconds in [build_s] + [r["timing_s"] for r in records.values()]:
+        for name, s in seconds.items():
+            timing[name] += s
+    fields = [load_cell(cell_field_path(out_dir, c), description.fields[c], records[c]["field_sha256"]) for c in cells]
+    save_map_checkpoint(out_dir, description, MegaNeRF(description.layout, fields))
+    state.update(cells={str(c): records[c] for c in cells}, timing_s=dict(timing), workers=workers)
+    write_state(out_dir, state)
+    return state
+
+
+def _settings_json(settings: TrainSettings) -> dict[str, Any]:
+    return json.loads(json.dumps(asdict(settings)))
