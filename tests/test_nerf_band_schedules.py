@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from latitude_edge.nerf.band_schedules import (
-    BandSchedule, barf_window, cosine_window, full_band, truncated_hard_mask, upstream_progress, upstream_window,
+    BandSchedule, barf_window, cosine_window, full_band, hard_mask, truncated_hard_mask, upstream_progress, upstream_window,
 )
 
 
@@ -22,6 +22,13 @@ def test_truncated_hard_mask_follows_eq10_step_by_step():
 def test_hard_mask_with_zero_alpha0_starts_from_band_zero_only():
     assert torch.equal(truncated_hard_mask(4, 0, 100, 0.0), torch.tensor([1.0, 0, 0, 0]))
     assert torch.equal(truncated_hard_mask(4, 99, 100, 0.0, 1), torch.tensor([1.0, 1, 1, 1]))
+
+
+def test_hard_mask_keeps_bands_up_to_the_fraction():
+    assert torch.equal(hard_mask(12, 0.4), torch.tensor([1.0] * 5 + [0.0] * 7))  # k <= 4.8
+    assert torch.equal(hard_mask(12, 0.5), torch.tensor([1.0] * 7 + [0.0] * 5))  # k <= 6, inclusive
+    assert torch.equal(hard_mask(4, 1.0), torch.ones(4))
+    assert torch.equal(hard_mask(4, 0.0), torch.tensor([1.0, 0, 0, 0]))
 
 
 def test_upstream_window_values_from_the_notes():

@@ -43,13 +43,15 @@ def test_train_nerf_refuses_dataset_without_altitude_range(tmp_path):
 
 
 def _tiny_run(small_survey, out, workers: int, interrupt_after: int | None = None):
-    """Train the 2x1 small-survey map for 120 steps per cell (checkpoints every 60); with
-    ``interrupt_after``, cell 0 is first stopped mid-run as a killed process would be."""
+    """Train the 2x1 small-survey map for 120 steps per cell (checkpoints every 60, half the
+    batches band-truncated); with ``interrupt_after``, cell 0 is first stopped mid-run as a
+    killed process would be."""
     dataset = load_dataset(small_survey)
     description = _describe(argparse.Namespace(altitude_range=None, samples=[8, 8], profile="edge", grid=[2, 1],
                                                boundary_margin=1.15), dataset)
     settings = TrainSettings(iterations=120, batch_rays=128, lr=5e-3, depth_weight=0.01, eval_every=60, checkpoint_every=60,
-                             pixels_per_image=1500, assign_samples=16, eval_rays=256, bf16=True, depth_guided=(4, 4))
+                             pixels_per_image=1500, assign_samples=16, eval_rays=256, bf16=True, depth_guided=(4, 4),
+                             band_truncation=0.5)  # its draws must repeat too
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the same reductions in this process and in the workers
     if interrupt_after is not None:

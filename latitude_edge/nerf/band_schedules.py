@@ -47,15 +47,19 @@ def quantised_fraction(iteration: int, total: int, update_every: int = 50) -> fl
     return (iteration // update_every) * update_every / total
 
 
+def hard_mask(bands: int, fraction: float) -> torch.Tensor:
+    """Band k on iff ``k <= fraction * L`` (``fraction`` >= 1: all bands)."""
+    k = torch.arange(bands, dtype=torch.float64)
+    return (k <= fraction * bands + _BOUNDARY_SLACK).float()
+
+
 def truncated_hard_mask(bands: int, iteration: int, total: int, alpha0_fraction: float = 0.4,
                         update_every: int = 50) -> torch.Tensor:
     """The paper's TDLF (eq. 10): band k on iff ``k <= (alpha + alpha0 / L) L``.
 
     ``alpha0 = alpha0_fraction * L`` (paper: 40 % of L), ``alpha`` from :func:`quantised_fraction`.
     """
-    threshold = (quantised_fraction(iteration, total, update_every) + alpha0_fraction) * bands
-    k = torch.arange(bands, dtype=torch.float64)
-    return (k <= threshold + _BOUNDARY_SLACK).float()
+    return hard_mask(bands, quantised_fraction(iteration, total, update_every) + alpha0_fraction)
 
 
 def upstream_progress(iteration: int, total: int, alpha0: float = 0.0, update_every: int = 50) -> float:

@@ -54,6 +54,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "instead of coarse + fine (needs depth; rendering keeps the upstream sampler)")
     p.add_argument("--depth-guided-sigma", type=float, default=TrainSettings.depth_guided_sigma_m,
                    help="spread of the surface samples, metres")
+    p.add_argument("--band-truncation", type=float, default=TrainSettings.band_truncation, metavar="SHARE",
+                   help="share of training batches rendered through a random hard low-pass of the encodings "
+                        "(bands k <= f L, f uniform in [--band-truncation-min, 1]), so that TDLF's truncated "
+                        "masks render a usable image; 0: never (upstream)")
+    p.add_argument("--band-truncation-min", type=float, default=TrainSettings.band_truncation_min, metavar="F",
+                   help="lowest kept fraction of the bands for --band-truncation (TDLF's alpha0: 0.4)")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default: torch's; 1 is faster when other work shares the cores)")
     p.add_argument("--workers", type=int, default=1,
@@ -66,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if args.workers < 1:
         raise UserError(f"--workers: expected a positive count of worker processes, got {args.workers}")
+    if not 0 <= args.band_truncation <= 1 or not 0 <= args.band_truncation_min <= 1:
+        raise UserError(f"--band-truncation / --band-truncation-min: expected shares in [0, 1], "
+                        f"got {args.band_truncation} and {args.band_truncation_min}")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     try:
@@ -79,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
                              eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
                              pixels_per_image=args.pixels_per_image, assign_samples=args.assign_samples, seed=args.seed, bf16=args.bf16,
                              depth_guided=tuple(args.depth_guided) if args.depth_guided else None,
-                             depth_guided_sigma_m=args.depth_guided_sigma)
+                             depth_guided_sigma_m=args.depth_guided_sigma, band_truncation=args.band_truncation,
+                             band_truncation_min=args.band_truncation_min)
     try:
         training = train_cells(dataset, description, args.out, settings, workers=args.workers)
     except ValueError as e:

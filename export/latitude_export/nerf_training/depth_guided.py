@@ -20,11 +20,13 @@ from latitude_edge.nerf.volume_rendering import composite
 
 def render_depth_guided(model: MegaNeRF, origins: torch.Tensor, dirs: torch.Tensor, appearance: torch.Tensor,
                         depth_norm: torch.Tensor, sampling: SamplingConfig, uniform: int, surface: int,
-                        sigma_norm: float, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+                        sigma_norm: float, generator: torch.Generator, xyz_band_weights: torch.Tensor | None = None,
+                        dir_band_weights: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Training render of N rays: ``rgb`` (N, 3) and expected ``depth`` (N,), normalised units.
 
     ``depth_norm`` (N,): known depth along the unit ray (normalised; ``inf`` when unknown);
     ``sigma_norm``: spread of the surface samples (normalised). Sigma noise is on (training).
+    Band weights as :func:`latitude_edge.nerf.encoding.positional_encoding` (``None``: full).
     """
     near, far = ray_bounds(origins, dirs, sampling)
     known = torch.isfinite(depth_norm)
@@ -39,6 +41,7 @@ def render_depth_guided(model: MegaNeRF, origins: torch.Tensor, dirs: torch.Tens
     n, s = z.shape
     pts = origins[:, None, :] + dirs[:, None, :] * z[..., None]
     app = appearance[:, None].expand(n, s).reshape(-1) if appearance.ndim == 1 else appearance
-    rgb, sigma = model(pts.reshape(-1, 3), dirs[:, None, :].expand(n, s, 3).reshape(-1, 3), app, sigma_noise=True)
+    rgb, sigma = model(pts.reshape(-1, 3), dirs[:, None, :].expand(n, s, 3).reshape(-1, 3), app,
+                       xyz_band_weights, dir_band_weights, sigma_noise=True)
     rgb_out, depth_out, _ = composite(z, rgb.reshape(n, s, 3), sigma.reshape(n, s))
     return rgb_out, depth_out

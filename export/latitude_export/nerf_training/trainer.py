@@ -31,7 +31,8 @@ from latitude_edge.dataset import Dataset
 from latitude_edge.maps.checkpoint import save_map_checkpoint
 from latitude_edge.maps.files import load_cell, save_cell
 from latitude_edge.maps.description import MapDescription
-from latitude_edge.nerf.config import CellLayout
+from latitude_edge.nerf.band_schedules import hard_mask
+from latitude_edge.nerf.config import CellLayout, FieldConfig
 from latitude_edge.nerf.field import MegaNeRFField
 from latitude_edge.nerf.mega_nerf import MegaNeRF
 from latitude_edge.nerf.renderer import render_rays
@@ -53,7 +54,10 @@ class TrainSettings:
     (right halves) per cell for the PSNR curve; ``bf16``: CPU autocast (upstream trains with AMP);
     ``depth_guided``: ``(uniform, surface)`` samples per ray for :mod:`.depth_guided` training
     renders (``None``: the upstream coarse + fine sampler), surface spread
-    ``depth_guided_sigma_m`` metres.
+    ``depth_guided_sigma_m`` metres. ``band_truncation``: the share of training batches rendered
+    through a random hard low-pass of both encodings (bands ``k <= f L`` kept, ``f`` uniform in
+    [``band_truncation_min``, 1]; :func:`band_truncation_weights`), so that the field renders a
+    usable image under the truncated masks a TDLF pose optimisation starts with; 0: never (upstream).
     """
 
     iterations: int = 2000
@@ -70,6 +74,8 @@ class TrainSettings:
     bf16: bool = False
     depth_guided: tuple[int, int] | None = None
     depth_guided_sigma_m: float = 1.0
+    band_truncation: float = 0.0
+    band_truncation_min: float = 0.4
 
 
 class SectionTimer:
@@ -105,13 +111,14 @@ def _ray_loss(model: MegaNeRF, rays: RayTable, description: MapDescription, sett
     """(total loss, colour MSE) of ``rays`` rendered through ``model``."""
     autocast = torch.autocast("cpu", dtype=torch.bfloat16) if settings.bf16 else nullcontext()
     scale = description.normalisation.pose_scale_factor
+    bands = band_truncation_weights(model.cells[0].config, settings, generator) if training else (None, None)
     with autocast:
         if training and settings.depth_guided is not None:
             rgb, depth = render_depth_guided(model, rays.origins, rays.dirs, rays.appearance, rays.depth_m / scale,
                                              description.sampling, *settings.depth_guided,
-                                             settings.depth_guided_sigma_m / scale, generator)
+                                             settings.depth_guided_sigma_m / scale, generator, *bands)
         else:
-            out = render_rays(model, rays.origins, rays.dirs, rays.appearance, description.sampling,
+            out = render_rays(model, rays.origins, rays.dirs, rays.appearance, description.sampling, *bands,
                               training=training, generator=generator)
             rgb, depth = out.rgb, out.depth
     mse = torch.mean((rgb.float() - rays.rgb) ** 2)
@@ -122,6 +129,21 @@ def _ray_loss(model: MegaNeRF, rays: RayTable, description: MapDescription, sett
             depth_m = depth.float()[valid] * scale
             loss = loss + settings.depth_weight * torch.mean(torch.abs(depth_m - rays.depth_m[valid]))
     return loss, mse
+
+
+def band_truncation_weights(config: FieldConfig, settings: TrainSettings, generator: torch.Generator | None
+                            ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """``(xyz, dir)`` band weights of one training batch: ``(None, None)`` (full bandwidth)
+    except for a ``settings.band_truncation`` share of batches, which get :func:`hard_mask` at
+    one fraction ``f`` uniform in [``band_truncation_min``, 1] for both encodings (drawn from
+    ``generator``, so resumes repeat them)."""
+    if settings.band_truncation <= 0:
+        return None, None
+    u = torch.rand(2, generator=generator, dtype=torch.float64)
+    if float(u[0]) >= settings.band_truncation:
+        return None, None
+    f = settings.band_truncation_min + (1.0 - settings.band_truncation_min) * float(u[1])
+    return hard_mask(config.xyz_bands, f), hard_mask(config.dir_bands, f)
 
 
 def _eval_psnr(model: MegaNeRF, rays: RayTable, description: MapDescription, settings: TrainSettings) -> float | None:
