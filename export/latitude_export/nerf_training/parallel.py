@@ -27,7 +27,7 @@ import torch
 from latitude_edge.dataset import Dataset, load_dataset
 from latitude_edge.maps.description import MapDescription
 
-from .trainer import SectionTimer, TrainSettings, _progress, build_cell_rays, train_cell
+from .trainer import SectionTimer, TrainSettings, build_cell_rays, status_line, train_cell
 
 #: Seconds between checks that every worker is still alive while no message arrives.
 _POLL_S = 0.5
@@ -56,6 +56,7 @@ def train_in_workers(dataset: Dataset, description: MapDescription, out_dir: Pat
     status: dict[int, tuple[int, float]] = {}
     finished: set[int] = set()
     t0, steps0 = time.perf_counter(), None
+    silent_exit = False
     try:
         for p in procs:
             p.start()
@@ -63,7 +64,12 @@ def train_in_workers(dataset: Dataset, description: MapDescription, out_dir: Pat
             try:
                 message = messages.get(timeout=_POLL_S)
             except queue_module.Empty:
-                _check_alive(procs, finished)
+                # A worker's last messages can reach the pipe just after a get timed out: one more
+                # wait before calling an exit without "finished" a failure.
+                if _exited_early(procs, finished):
+                    if silent_exit:
+                        _raise_exit(procs, finished)
+                    silent_exit = True
                 continue
             kind = message[0]
             if kind == "step":
@@ -75,7 +81,7 @@ def train_in_workers(dataset: Dataset, description: MapDescription, out_dir: Pat
                 rate = (done_steps - steps0) / max(time.perf_counter() - t0, 1e-9)
                 left = settings.iterations * n_cells - done_steps
                 cells = "  ".join(f"cell {k + 1} {s}/{settings.iterations} {p:.1f} dB" for k, (s, p) in sorted(status.items()))
-                _progress(f"{len(records)}/{n_cells} cells done  {cells}  {rate:.1f} it/s  ETA {left / max(rate, 1e-9) / 60:.1f} min")
+                status_line(f"{len(records)}/{n_cells} cells done  {cells}  {rate:.1f} it/s  ETA {left / max(rate, 1e-9) / 60:.1f} min")
             elif kind == "log":
                 print(file=sys.stderr)
                 log(message[1])
@@ -102,12 +108,15 @@ def train_in_workers(dataset: Dataset, description: MapDescription, out_dir: Pat
     return records, build_s
 
 
-def _check_alive(procs: list[mp.Process], finished: set[int]) -> None:
-    for k, p in enumerate(procs):
-        if k not in finished and p.exitcode is not None:
-            how = (f"was killed by signal {-p.exitcode} (out of memory? each worker holds its own copy of the rays)"
-                   if p.exitcode < 0 else f"exited with status {p.exitcode} (its error is printed above)")
-            raise RuntimeError(f"training worker {k} {how} before finishing its cells")
+def _exited_early(procs: list[mp.Process], finished: set[int]) -> bool:
+    return any(k not in finished and p.exitcode is not None for k, p in enumerate(procs))
+
+
+def _raise_exit(procs: list[mp.Process], finished: set[int]) -> None:
+    k, p = next((k, p) for k, p in enumerate(procs) if k not in finished and p.exitcode is not None)
+    how = (f"was killed by signal {-p.exitcode} (out of memory? each worker holds its own copy of the rays)"
+           if p.exitcode < 0 else f"exited with status {p.exitcode} (its error is printed above)")
+    raise RuntimeError(f"training worker {k} {how} before finishing its cells")
 
 
 def _worker_main(root: str, description: dict[str, Any], settings: TrainSettings, cells: list[int], out_dir: str,

@@ -98,7 +98,8 @@ def psnr(mse: float) -> float:
     return float(-10 * math.log10(max(mse, 1e-12)))
 
 
-def _progress(msg: str) -> None:
+def status_line(msg: str) -> None:
+    """Rewrite the current stderr line with ``msg`` (progress of long work)."""
     print(f"\r{msg}", end="", file=sys.stderr, flush=True)
 
 
@@ -176,7 +177,7 @@ def build_cell_rays(dataset: Dataset, description: MapDescription, settings: Tra
     with timer("ray_table"):
         log(f"building rays from {len(train_records)} images")
         table = build_ray_table(dataset, train_records, parts, settings.pixels_per_image, rng,
-                                (lambda i, n: _progress(f"rays: image {i}/{n}")) if show else None)
+                                (lambda i, n: status_line(f"rays: image {i}/{n}")) if show else None)
         val_table = build_ray_table(dataset, dataset.split("val"), ["right"] * len(dataset.split("val")),
                                     settings.pixels_per_image, rng)
         if show:
@@ -208,7 +209,7 @@ def print_progress(description: MapDescription, settings: TrainSettings) -> Prog
         start_time, start_step = t0.setdefault(c, (time.perf_counter(), done))
         rate = (done - start_step) / max(time.perf_counter() - start_time, 1e-9)
         eta = (settings.iterations - done) / max(rate, 1e-9)
-        _progress(f"cell {c + 1}/{description.cell_count} step {done}/{settings.iterations} "
+        status_line(f"cell {c + 1}/{description.cell_count} step {done}/{settings.iterations} "
                   f"loss {loss:.4f} train PSNR {train_psnr:.2f} dB  {rate:.1f} it/s  ETA {eta / 60:.1f} min")
     return show
 

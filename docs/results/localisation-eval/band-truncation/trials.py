@@ -1,0 +1,36 @@
+"""Refinements from 8 m + 8 deg (Table IV's start, alpha0 40 %) on chosen test-flight images of a
+map, for manifold + TDLF (``latitude``) and manifold only, with the eval's edge preset and its
+Table IV seeds (image i of the list gets ``trial_seed(0, "IV", 0, i)``). Run from the repository
+root, one thread:
+
+    python docs/results/localisation-eval/band-truncation/trials.py MAP OUT.json IMAGE[,IMAGE...]
+"""
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+from latitude_edge.dataset import load_dataset
+from latitude_edge.evaluation.plan import TrialSpec, trial_seed
+from latitude_edge.evaluation.runner import TrialRunner
+from latitude_edge.maps.tile_pack import load_map
+from latitude_edge.refine.config import preset
+
+torch.set_num_threads(1)
+map_dir, out_path, images = sys.argv[1], Path(sys.argv[2]), sys.argv[3].split(",")
+_, renderer = load_map(map_dir)
+runner = TrialRunner(load_dataset(Path("runs/testflight-seed0"), ("test",)), renderer, preset("edge"))
+rows = []
+for i, image in enumerate(images):
+    seed = trial_seed(0, "IV", 0, i)
+    for method in ("latitude", "manifold"):
+        spec = TrialSpec(f"IV/8 m + 8 deg/{method}/{image}", "IV", "8 m + 8 deg", method, image, seed,
+                         direction="horizontal", translation_m=8.0, rotation_deg=8.0,
+                         alpha0=0.4 if method == "latitude" else None)
+        r = runner.run_one(spec)
+        rows.append(dict(image=image, method=method, seed=seed, initial_m=r.initial_translation_m,
+                         initial_deg=r.initial_rotation_deg, final_m=r.final_translation_m,
+                         final_deg=r.final_rotation_deg, steps=r.steps, seconds=r.seconds))
+        print(json.dumps(rows[-1]), flush=True)
+out_path.write_text(json.dumps({"map": map_dir, "trials": rows}, indent=1))
