@@ -3,7 +3,11 @@ map, for manifold + TDLF (``latitude``) and manifold only, with the eval's edge 
 Table IV seeds (image i of the list gets ``trial_seed(0, "IV", 0, i)``). Run from the repository
 root, one thread:
 
-    python docs/results/localisation-eval/band-truncation/trials.py MAP OUT.json IMAGE[,IMAGE...]
+    python docs/results/localisation-eval/band-truncation/trials.py MAP OUT.json IMAGE[,IMAGE...] [METHOD,... [FIRST]]
+
+METHODs: ``latitude`` (manifold + TDLF) and/or ``manifold`` (default both); FIRST: the list
+position of the first IMAGE for the seeds (default 0), so a later batch of images continues the
+seed sequence of an earlier one.
 """
 import json
 import sys
@@ -19,12 +23,14 @@ from latitude_edge.refine.config import preset
 
 torch.set_num_threads(1)
 map_dir, out_path, images = sys.argv[1], Path(sys.argv[2]), sys.argv[3].split(",")
+methods = sys.argv[4].split(",") if len(sys.argv) > 4 else ["latitude", "manifold"]
+first = int(sys.argv[5]) if len(sys.argv) > 5 else 0
 _, renderer = load_map(map_dir)
 runner = TrialRunner(load_dataset(Path("runs/testflight-seed0"), ("test",)), renderer, preset("edge"))
 rows = []
-for i, image in enumerate(images):
+for i, image in enumerate(images, start=first):
     seed = trial_seed(0, "IV", 0, i)
-    for method in ("latitude", "manifold"):
+    for method in methods:
         spec = TrialSpec(f"IV/8 m + 8 deg/{method}/{image}", "IV", "8 m + 8 deg", method, image, seed,
                          direction="horizontal", translation_m=8.0, rotation_deg=8.0,
                          alpha0=0.4 if method == "latitude" else None)
