@@ -13,6 +13,7 @@ from safetensors.torch import load_file
 from latitude_edge.dataset import load_dataset
 from latitude_export.cli import main as export_main
 from latitude_export.commands.train_nerf import _describe
+from latitude_export.nerf_training import trainer as trainer_module
 from latitude_export.nerf_training.resume import STATE_FORMAT, read_cell_record, write_state
 from latitude_export.nerf_training.trainer import (SectionTimer, TrainSettings, _settings_json, build_cell_rays, train_cell,
                                                     train_cells)
@@ -42,13 +43,18 @@ def test_train_nerf_refuses_dataset_without_altitude_range(tmp_path):
     assert rc == 2
 
 
+def _small_description(dataset, grid):
+    """The edge map description of the small survey on ``grid`` with 8 + 8 samples per ray."""
+    return _describe(argparse.Namespace(altitude_range=None, samples=[8, 8], profile="edge", grid=grid,
+                                        boundary_margin=1.15), dataset)
+
+
 def _tiny_run(small_survey, out, workers: int, interrupt_after: int | None = None):
     """Train the 2x1 small-survey map for 120 steps per cell (checkpoints every 60, half the
     batches band-truncated); with ``interrupt_after``, cell 0 is first stopped mid-run as a
     killed process would be."""
     dataset = load_dataset(small_survey)
-    description = _describe(argparse.Namespace(altitude_range=None, samples=[8, 8], profile="edge", grid=[2, 1],
-                                               boundary_margin=1.15), dataset)
+    description = _small_description(dataset, [2, 1])
     settings = TrainSettings(iterations=120, batch_rays=128, lr=5e-3, depth_weight=0.01, eval_every=60, checkpoint_every=60,
                              pixels_per_image=1500, assign_samples=16, eval_rays=256, bf16=True, depth_guided=(4, 4),
                              band_truncation=0.5)  # its draws must repeat too
@@ -96,10 +102,19 @@ def test_train_cells_in_two_workers_and_after_a_kill_match_one_uninterrupted_pro
     assert one["cells"]["0"]["val_psnr"][-1][1] > one["cells"]["0"]["val_psnr"][0][1]  # it trained
 
 
+def test_a_finished_run_resumes_without_building_rays(small_survey, tmp_path, monkeypatch):
+    first = _tiny_run(small_survey, tmp_path / "map", workers=1)
+
+    def no_rays(*args, **kwargs):
+        raise AssertionError("rays built although every cell was done")
+    monkeypatch.setattr(trainer_module, "build_cell_rays", no_rays)
+    again = _tiny_run(small_survey, tmp_path / "map", workers=1)
+    assert again["cells"] == first["cells"]
+
+
 def test_train_cells_refuses_an_older_or_other_training_state(small_survey, tmp_path):
     dataset = load_dataset(small_survey)
-    description = _describe(argparse.Namespace(altitude_range=None, samples=[8, 8], profile="edge", grid=[1, 1],
-                                               boundary_margin=1.15), dataset)
+    description = _small_description(dataset, [1, 1])
     out = tmp_path / "old"
     write_state(out, {"settings": {}, "cells": {}})
     with pytest.raises(ValueError, match="older trainer"):
@@ -117,8 +132,7 @@ def test_a_failing_worker_stops_the_run_with_its_error(small_survey, tmp_path):
     data = tmp_path / "survey"
     shutil.copytree(small_survey, data)
     dataset = load_dataset(data)
-    description = _describe(argparse.Namespace(altitude_range=None, samples=[8, 8], profile="edge", grid=[2, 1],
-                                               boundary_margin=1.15), dataset)
+    description = _small_description(dataset, [2, 1])
     next((data / "train" / "rgbs").iterdir()).unlink()  # the workers load the dataset again and cannot read it
     with pytest.raises(RuntimeError, match=r"training worker \d failed on cell None:\n(.|\n)*rgbs"):
         train_cells(dataset, description, tmp_path / "map", TrainSettings(iterations=5, pixels_per_image=100), workers=2)

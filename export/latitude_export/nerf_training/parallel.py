@@ -34,20 +34,22 @@ _POLL_S = 0.5
 
 
 def train_in_workers(dataset: Dataset, description: MapDescription, out_dir: Path, settings: TrainSettings,
-                     workers: int, log: Callable[[str], None]) -> tuple[dict[int, dict[str, Any]], dict[str, float]]:
-    """Train every cell of ``description`` in ``workers`` processes.
+                     cells: list[int], workers: int, log: Callable[[str], None]
+                     ) -> tuple[dict[int, dict[str, Any]], dict[str, float]]:
+    """Train ``cells`` of ``description`` in ``workers`` processes (worker k takes every
+    ``workers``-th cell of the list from the k-th).
 
     Returns ``(records by cell, ray-building seconds per section summed over the workers)``.
     Raises ``RuntimeError`` naming the cell when a worker fails (its traceback in the message)
     or dies without a word (e.g. killed for memory).
     """
-    n_cells = description.cell_count
+    n_cells = len(cells)
     workers = max(1, min(workers, n_cells))
     threads = max(1, torch.get_num_threads() // workers)
     ctx = mp.get_context("spawn")
     messages = ctx.Queue()
     procs = [ctx.Process(target=_worker_main, name=f"train-cells-{k}",
-                         args=(str(dataset.root), description.to_dict(), settings, list(range(k, n_cells, workers)),
+                         args=(k, str(dataset.root), description.to_dict(), settings, cells[k::workers],
                                str(out_dir), threads, messages))
              for k in range(workers)]
     log(f"training {n_cells} cells in {workers} worker processes, {threads} torch thread(s) each")
@@ -66,10 +68,10 @@ def train_in_workers(dataset: Dataset, description: MapDescription, out_dir: Pat
             except queue_module.Empty:
                 # A worker's last messages can reach the pipe just after a get timed out: one more
                 # wait before calling an exit without "finished" a failure.
-                if _exited_early(procs, finished):
-                    if silent_exit:
-                        _raise_exit(procs, finished)
-                    silent_exit = True
+                failure = _early_exit(procs, finished)
+                if failure is not None and silent_exit:
+                    raise RuntimeError(failure)
+                silent_exit = failure is not None
                 continue
             kind = message[0]
             if kind == "step":
@@ -80,8 +82,8 @@ def train_in_workers(dataset: Dataset, description: MapDescription, out_dir: Pat
                     t0, steps0 = time.perf_counter(), done_steps
                 rate = (done_steps - steps0) / max(time.perf_counter() - t0, 1e-9)
                 left = settings.iterations * n_cells - done_steps
-                cells = "  ".join(f"cell {k + 1} {s}/{settings.iterations} {p:.1f} dB" for k, (s, p) in sorted(status.items()))
-                status_line(f"{len(records)}/{n_cells} cells done  {cells}  {rate:.1f} it/s  ETA {left / max(rate, 1e-9) / 60:.1f} min")
+                running = "  ".join(f"cell {c + 1} {s}/{settings.iterations} {db:.1f} dB" for c, (s, db) in sorted(status.items()))
+                status_line(f"{len(records)}/{n_cells} cells done  {running}  {rate:.1f} it/s  ETA {left / max(rate, 1e-9) / 60:.1f} min")
             elif kind == "log":
                 print(file=sys.stderr)
                 log(message[1])
@@ -108,21 +110,19 @@ def train_in_workers(dataset: Dataset, description: MapDescription, out_dir: Pat
     return records, build_s
 
 
-def _exited_early(procs: list[mp.Process], finished: set[int]) -> bool:
-    return any(k not in finished and p.exitcode is not None for k, p in enumerate(procs))
+def _early_exit(procs: list[mp.Process], finished: set[int]) -> str | None:
+    """What went wrong with the first worker that exited without finishing, or ``None``."""
+    for k, p in enumerate(procs):
+        if k not in finished and p.exitcode is not None:
+            how = (f"was killed by signal {-p.exitcode} (out of memory? each worker holds its own copy of the rays)"
+                   if p.exitcode < 0 else f"exited with status {p.exitcode} (its error is printed above)")
+            return f"training worker {k} {how} before finishing its cells"
+    return None
 
 
-def _raise_exit(procs: list[mp.Process], finished: set[int]) -> None:
-    k, p = next((k, p) for k, p in enumerate(procs) if k not in finished and p.exitcode is not None)
-    how = (f"was killed by signal {-p.exitcode} (out of memory? each worker holds its own copy of the rays)"
-           if p.exitcode < 0 else f"exited with status {p.exitcode} (its error is printed above)")
-    raise RuntimeError(f"training worker {k} {how} before finishing its cells")
-
-
-def _worker_main(root: str, description: dict[str, Any], settings: TrainSettings, cells: list[int], out_dir: str,
+def _worker_main(k: int, root: str, description: dict[str, Any], settings: TrainSettings, cells: list[int], out_dir: str,
                  threads: int, messages: Any) -> None:
     """Entry point of worker ``k``: rays, then its cells; every outcome goes onto ``messages``."""
-    k = int(mp.current_process().name.rsplit("-", 1)[1])
     cell = None
     try:
         torch.set_num_threads(threads)

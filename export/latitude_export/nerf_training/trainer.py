@@ -327,14 +327,16 @@ def train_cells(dataset: Dataset, description: MapDescription, out_dir: Path, se
     elif state.get("settings") != _settings_json(settings):
         raise ValueError(f"{out_dir}: holds a run with other settings; use a new --out or the same settings to resume")
     cells = range(description.cell_count)
-    done = [c for c in cells if (r := read_cell_record(out_dir, c)) is not None and r["step"] >= settings.iterations]
-    if done:
-        log(f"resuming: cells {done} done")
-    timing: dict[str, float] = defaultdict(float)
-    if workers > 1:
+    records = {c: r for c in cells if (r := read_cell_record(out_dir, c)) is not None and r["step"] >= settings.iterations}
+    todo = [c for c in cells if c not in records]
+    if records:
+        log(f"resuming: cells {sorted(records)} done")
+    build_s: dict[str, float] = {}
+    if todo and workers > 1:
         from .parallel import train_in_workers  # spawns processes: only when asked for
-        records, build_s = train_in_workers(dataset, description, out_dir, settings, workers, log)
-    else:
+        trained, build_s = train_in_workers(dataset, description, out_dir, settings, todo, workers, log)
+        records.update(trained)
+    elif todo:  # the rays are built only when a cell still trains
         timer = SectionTimer()
         rays = build_cell_rays(dataset, description, settings, timer, log)
         show = print_progress(description, settings)
@@ -342,8 +344,9 @@ def train_cells(dataset: Dataset, description: MapDescription, out_dir: Path, se
         def cell_log(message: str) -> None:
             print(file=sys.stderr)  # ends the progress line
             log(message)
-        records = {c: train_cell(c, rays, description, settings, out_dir, show, cell_log) for c in cells}
+        records.update({c: train_cell(c, rays, description, settings, out_dir, show, cell_log) for c in todo})
         build_s = dict(timer.seconds)
+    timing: dict[str, float] = defaultdict(float)
     for seconds in [build_s] + [r["timing_s"] for r in records.values()]:
         for name, s in seconds.items():
             timing[name] += s
