@@ -45,7 +45,7 @@ demo-assets: $(STAMP)
 	$(BIN)/latitude-export synth --seed 0 --preset default --kind test-flight --like $(RUNS)/survey-seed0 --out $(RUNS)/testflight-seed0
 	rm -rf $(RUNS)/video-demo-seed0 && $(BIN)/latitude-export synth --seed 0 --preset default --kind video --like $(RUNS)/survey-seed0 --out $(RUNS)/video-demo-seed0
 	$(BIN)/latitude-export train-nerf --data $(RUNS)/survey-seed0 --grid 2 2 --profile edge --out $(RUNS)/demo-map-ckpt \
-	  --iterations 26000 --batch-rays 512 --lr 5e-3 --depth-guided 8 8 --bf16 --pixels-per-image 30000 \
+	  --iterations 26000 --batch-rays 512 --lr 5e-3 --depth-guided 8 8 --precision auto --pixels-per-image 30000 \
 	  --assign-samples 64 --threads 2 --workers 2 --eval-every 2000 --checkpoint-every 2000 --samples 64 64
 	$(BIN)/latitude-export pack --checkpoint $(RUNS)/demo-map-ckpt --out $(DEMO)/map --tile-size 200
 	mkdir -p docs/results/demo-map

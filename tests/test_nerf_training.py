@@ -12,6 +12,7 @@ from safetensors.torch import load_file
 
 from latitude_edge.dataset import load_dataset
 from latitude_export.cli import main as export_main
+from latitude_edge.nerf.precision import native_bfloat16
 from latitude_export.commands.train_nerf import _describe
 from latitude_export.nerf_training import trainer as trainer_module
 from latitude_export.nerf_training.resume import STATE_FORMAT, read_cell_record, write_state
@@ -24,7 +25,7 @@ def test_train_nerf_small_survey_improves_val_psnr(small_survey, tmp_path):
     out = tmp_path / "map"
     rc = export_main(["train-nerf", "--data", str(small_survey), "--grid", "2", "1", "--profile", "edge",
                       "--out", str(out), "--iterations", "300", "--batch-rays", "512", "--samples", "16", "16",
-                      "--lr", "5e-3", "--depth-guided", "8", "8", "--bf16", "--threads", "1", "--assign-samples", "32",
+                      "--lr", "5e-3", "--depth-guided", "8", "8", "--precision", "auto", "--threads", "1", "--assign-samples", "32",
                       "--eval-every", "100", "--checkpoint-every", "150", "--pixels-per-image", "4000"])
     assert rc == 0
     report = json.loads((out / "report.json").read_text())
@@ -56,7 +57,7 @@ def _tiny_run(small_survey, out, workers: int, interrupt_after: int | None = Non
     dataset = load_dataset(small_survey)
     description = _small_description(dataset, [2, 1])
     settings = TrainSettings(iterations=120, batch_rays=128, lr=5e-3, depth_weight=0.01, eval_every=60, checkpoint_every=60,
-                             pixels_per_image=1500, assign_samples=16, eval_rays=256, bf16=True, depth_guided=(4, 4),
+                             pixels_per_image=1500, assign_samples=16, eval_rays=256, bf16=native_bfloat16(), depth_guided=(4, 4),
                              band_truncation=0.5)  # its draws must repeat too
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the same reductions in this process and in the workers

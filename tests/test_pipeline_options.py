@@ -15,6 +15,7 @@ import torch
 from latitude_edge.config import load_config
 from latitude_edge.daemon import factory
 from latitude_edge.daemon.localiser import Localiser
+from latitude_edge.nerf import precision
 from latitude_edge.refine import preset
 from latitude_edge.pipeline import PipelineLocaliser, build_localiser, parse_options
 from latitude_edge.pipeline.options import OPTION_KEYS
@@ -41,7 +42,7 @@ def _options(scene, **changes):
     ({"tracker": {"max_rms": -1.0}}, r"\[localiser.options\] tracker: tracker.max_rms: expected a positive number"),
     ({"tracker": {"keyframe": {"levels": 3}}}, r"tracker.align.iterations: expected 3 entries"),
     ({"tracker": {"keyframe": {"sides": 3}}}, r"\[localiser.options\] tracker.keyframe: unknown key\(s\) \['sides'\]"),
-    ({"tracker": {"keyframe": {"precision": "fp16"}}}, r"\[localiser.options\] tracker.keyframe: keyframe.precision: expected one of float32, bfloat16"),
+    ({"tracker": {"keyframe": {"precision": "fp16"}}}, r"\[localiser.options\] tracker.keyframe.precision: expected one of float32, bfloat16, auto, got 'fp16'"),
     ({"tracker": {"renew_inline": True}}, r"\[localiser.options\] tracker.renew_inline: not an option"),
     ({"keyframe_appearance": "best"}, r"\[localiser.options\] keyframe_appearance: expected 'refined' or an embedding row index"),
     ({"keyframe_samples": [1, 2]}, r"\[localiser.options\] keyframe_samples: expected \[\] or \[coarse >= 2, fine >= 0\]"),
@@ -55,6 +56,21 @@ def _options(scene, **changes):
 def test_bad_options_name_the_key(scene, tmp_path, changes, message):
     with pytest.raises(ValueError, match=message):
         parse_options(_options(scene, **changes), tmp_path)
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_keyframe_precision_auto_follows_the_cpu_and_an_emulated_bfloat16_is_refused(scene, tmp_path, monkeypatch, native):
+    monkeypatch.setattr(precision, "native_bfloat16", lambda: native)
+    auto = parse_options(_options(scene, tracker={"keyframe": {"precision": "auto"}}), tmp_path)
+    assert auto.tracker.keyframe.precision == ("bfloat16" if native else "float32")
+    explicit = _options(scene, tracker={"keyframe": {"precision": "bfloat16"}})
+    if native:
+        assert parse_options(explicit, tmp_path).tracker.keyframe.precision == "bfloat16"
+    else:
+        with pytest.raises(ValueError, match=r"\[localiser.options\] tracker.keyframe.precision: bfloat16 was asked for, "
+                                             r"but this CPU has no native bfloat16 .* use \"float32\" or \"auto\""):
+            parse_options(explicit, tmp_path)
+    assert parse_options(_options(scene), tmp_path).tracker.keyframe.precision == "float32"  # the default is exact
 
 
 def test_launch_point_is_validated_and_becomes_the_first_prior(scene, tmp_path):
@@ -76,7 +92,8 @@ def test_launch_point_is_validated_and_becomes_the_first_prior(scene, tmp_path):
     np.testing.assert_allclose(body_x, [0.0, 1.0, 0.0], atol=1e-12)  # heading 90 degrees: east
 
 
-def test_defaults_and_overrides(scene, tmp_path):
+def test_defaults_and_overrides(scene, tmp_path, monkeypatch):
+    monkeypatch.setattr(precision, "native_bfloat16", lambda: True)  # an explicit bfloat16 is taken where it is native
     opts = parse_options(_options(scene), tmp_path)
     assert (opts.tile_cache_bytes, opts.prior_threads, opts.torch_threads, opts.failures_before_relocalise) == (512 << 20, 1, 1, 2)
     assert opts.refine == preset("edge") and opts.keyframe_appearance == "refined" and opts.keyframe_samples is None

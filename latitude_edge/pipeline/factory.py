@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ from ..config import DaemonConfig
 from ..daemon.eventlog import EventLog
 from ..frames import GeoReference
 from ..maps.tile_pack import TileStore
+from ..nerf.precision import native_bfloat16
 from ..geometry import euler321_to_matrix
 from ..prior import PosePrior, PriorEstimate
 from ..tracking import MotionModel
@@ -78,4 +80,7 @@ def build_localiser(cfg: DaemonConfig) -> PipelineLocaliser:
     motion = MotionModel(geo.r_ned_drb, r_body_camera)
     launch = None if options.launch is None else LaunchPrior(options.launch, geo, r_body_camera,
                                                              np.asarray(cfg.mount.t_body_camera_m, dtype=np.float64))
-    return PipelineLocaliser(options, view, prior, cfg.gate, motion, EventLog(rate_limit_s=cfg.daemon.log_rate_limit_s), launch)
+    events = EventLog(rate_limit_s=cfg.daemon.log_rate_limit_s)
+    events.event(logging.INFO, "keyframe_precision", precision=options.tracker.keyframe.precision,
+                 native_bfloat16=native_bfloat16())
+    return PipelineLocaliser(options, view, prior, cfg.gate, motion, events, launch)

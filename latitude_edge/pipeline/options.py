@@ -17,7 +17,9 @@ Every key, its default and its unit (see also ``deploy/latitude-edge.toml`` and 
 - ``[localiser.options.tracker]`` (with ``[...tracker.keyframe]`` and ``[...tracker.align]``):
   overrides of :class:`~latitude_edge.tracking.TrackerConfig`, :class:`~latitude_edge.tracking.KeyframeConfig`
   and :class:`~latitude_edge.tracking.AlignConfig`; the ``renew_*`` keys are the keyframe
-  renewal thresholds. Keyframes are always renewed on the worker thread.
+  renewal thresholds. Keyframes are always renewed on the worker thread. ``keyframe.precision``
+  may also be ``"auto"`` (bfloat16 where the CPU has it natively, else float32); an explicit
+  ``"bfloat16"`` on a CPU without it is refused (:mod:`latitude_edge.nerf.precision`).
 - ``failures_before_relocalise`` (2): consecutive tracking failures after which the track is
   relocked (below) or dropped, and the next frame gets a global fix.
 - ``relock_attempts`` (2): after such a streak, how many times in a row the next frame is
@@ -59,6 +61,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..nerf.precision import require_native
 from ..refine import PRESETS, RefineConfig, preset
 from ..tracking import AlignConfig, KeyframeConfig, TrackerConfig
 from ..tracking.smoothing import SmoothingConfig
@@ -189,6 +192,11 @@ def _tracker(table: Any) -> TrackerConfig:
     where = f"{WHERE} tracker"
     if isinstance(table, dict) and "renew_inline" in table:
         raise ValueError(f"{where}.renew_inline: not an option (keyframes are always renewed on the worker thread)")
+    keyframe = table.get("keyframe") if isinstance(table, dict) else None
+    if isinstance(keyframe, dict) and "precision" in keyframe:
+        # "auto" becomes what this CPU runs fastest; a bfloat16 that it would emulate is refused
+        precision = require_native(keyframe["precision"], f"{where}.keyframe.precision")
+        table = {**table, "keyframe": {**keyframe, "precision": precision}}
     return _override(TrackerConfig(renew_inline=False), table, where, {"keyframe": KeyframeConfig(), "align": AlignConfig()})
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from latitude_edge.dataset import DatasetError, load_dataset
 from latitude_edge.maps.checkpoint import load_map_checkpoint
 from latitude_edge.maps.description import MapDescription
 from latitude_edge.nerf.config import FieldConfig, SamplingConfig
+from latitude_edge.nerf.precision import AUTO, PRECISIONS, require_native
 from latitude_edge.nerf.renderer import MapRenderer
 
 from ..nerf_training.evaluation import evaluate_views
@@ -48,7 +50,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--boundary-margin", type=float, default=1.15, help="cell overlap (upstream 1.15)")
     p.add_argument("--eval-every", type=int, default=TrainSettings.eval_every, help="steps between held-out PSNR checks")
     p.add_argument("--checkpoint-every", type=int, default=TrainSettings.checkpoint_every, help="steps between checkpoints")
-    p.add_argument("--bf16", action="store_true", help="bfloat16 autocast (upstream trains with AMP)")
+    p.add_argument("--precision", choices=(*PRECISIONS, AUTO), default="float32",
+                   help="the field's matrix products: bfloat16 is CPU autocast (upstream trains with AMP), 2-3x faster "
+                        "with native bfloat16 instructions and refused without them (emulated: 5x slower); "
+                        "auto: bfloat16 where native, else float32")
     p.add_argument("--depth-guided", type=int, nargs=2, metavar=("UNIFORM", "SURFACE"), default=None,
                    help="train with UNIFORM free-space + SURFACE samples around the known depth per ray "
                         "instead of coarse + fine (needs depth; rendering keeps the upstream sampler)")
@@ -75,6 +80,11 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.band_truncation <= 1 or not 0 <= args.band_truncation_min <= 1:
         raise UserError(f"--band-truncation / --band-truncation-min: expected shares in [0, 1], "
                         f"got {args.band_truncation} and {args.band_truncation_min}")
+    try:
+        precision = require_native(args.precision, "--precision")
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    print(f"field precision: {precision}", file=sys.stderr)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     try:
@@ -86,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     depth_weight = args.depth_weight if args.depth_weight is not None else (0.01 if has_depth else 0.0)
     settings = TrainSettings(iterations=args.iterations, batch_rays=args.batch_rays, lr=args.lr, depth_weight=depth_weight,
                              eval_every=args.eval_every, checkpoint_every=args.checkpoint_every,
-                             pixels_per_image=args.pixels_per_image, assign_samples=args.assign_samples, seed=args.seed, bf16=args.bf16,
+                             pixels_per_image=args.pixels_per_image, assign_samples=args.assign_samples, seed=args.seed, bf16=precision == "bfloat16",
                              depth_guided=tuple(args.depth_guided) if args.depth_guided else None,
                              depth_guided_sigma_m=args.depth_guided_sigma, band_truncation=args.band_truncation,
                              band_truncation_min=args.band_truncation_min)
