@@ -4,20 +4,30 @@ cells trained in worker processes, or killed and resumed, end bit-identical to o
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 import torch
 from safetensors.torch import load_file
 
 from latitude_edge.dataset import load_dataset
+from latitude_edge.maps.checkpoint import save_map_checkpoint
+from latitude_edge.nerf.mega_nerf import MegaNeRF
 from latitude_export.cli import main as export_main
+from latitude_export.pack import pack_checkpoint
 from latitude_edge.nerf.precision import native_bfloat16
 from latitude_export.commands.train_nerf import _describe
 from latitude_export.nerf_training import trainer as trainer_module
 from latitude_export.nerf_training.resume import STATE_FORMAT, read_cell_record, write_state
-from latitude_export.nerf_training.trainer import (SectionTimer, TrainSettings, _settings_json, build_cell_rays, train_cell,
-                                                    train_cells)
+from latitude_export.nerf_training.trainer import (SectionTimer, TrainSettings, _settings_json, build_cell_rays, initial_field,
+                                                    train_cell, train_cells)
 
 
 @pytest.mark.slow
@@ -143,3 +153,79 @@ def test_train_nerf_refuses_a_worker_count_below_one(tmp_path, capsys):
     rc = export_main(["train-nerf", "--data", str(tmp_path), "--grid", "1", "1", "--out", str(tmp_path / "o"), "--workers", "0"])
     assert rc == 2
     assert "--workers: expected a positive count" in capsys.readouterr().err
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` exists and is not a zombie (an orphan's zombie may wait for a reaper)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc")
+def test_workers_exit_when_the_trainer_is_killed(small_survey, tmp_path):
+    # SIGKILL skips every clean-up of the trainer; its workers must notice on their own. Before
+    # session 14 they went on training, orphaned, until their cells were done.
+    trainer = subprocess.Popen([sys.executable, "-m", "latitude_export.cli", "train-nerf", "--data", str(small_survey),
+                                "--grid", "2", "1", "--out", str(tmp_path / "map"), "--iterations", "100000",
+                                "--batch-rays", "64", "--samples", "8", "8", "--assign-samples", "8",
+                                "--pixels-per-image", "500", "--threads", "2", "--workers", "2"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while len(workers := _children(trainer.pid)) < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)  # the two workers and multiprocessing's resource tracker
+        assert len(workers) == 3, "the trainer did not start its two workers"
+        trainer.kill()
+        trainer.wait()
+        deadline = time.monotonic() + 30
+        while any(_running(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_running(w) for w in workers), "a child of the killed trainer is still running"
+    finally:
+        trainer.kill()
+        for w in workers:
+            if _running(w):
+                os.kill(w, signal.SIGKILL)
+
+
+def test_a_fine_tune_starts_from_the_given_map_checkpoint_or_pack(small_survey, tmp_path):
+    base = _tiny_run(small_survey, tmp_path / "base", workers=1)
+    pack_checkpoint(tmp_path / "base", tmp_path / "pack", tile_size_m=200.0)
+    dataset = load_dataset(small_survey)
+    description = _small_description(dataset, [2, 1])
+    for source in ("base", "pack"):
+        settings = TrainSettings(iterations=10, batch_rays=128, lr=1e-3, eval_every=10, checkpoint_every=10,
+                                 pixels_per_image=1500, assign_samples=16, eval_rays=256, depth_guided=(4, 4),
+                                 band_truncation=0.5, init_from=str(tmp_path / source))
+        tuned = train_cells(dataset, description, tmp_path / f"tuned-{source}", settings)
+        for c in ("0", "1"):
+            # before its first step the fine-tune scores what the map ended at, not a fresh field's PSNR
+            assert tuned["cells"][c]["val_psnr"][0][1] == base["cells"][c]["val_psnr"][-1][1]
+            assert tuned["cells"][c]["val_psnr"][0][1] > base["cells"][c]["val_psnr"][0][1] + 1.0
+
+
+def test_train_nerf_init_from_refuses_layout_options_and_another_dataset_s_map(small_survey, tmp_path, capsys):
+    dataset = load_dataset(small_survey)
+    description = _small_description(dataset, [1, 1])
+    model = MegaNeRF(description.layout, [initial_field(description, TrainSettings(), 0)])
+    save_map_checkpoint(tmp_path / "ours", description, model)
+    save_map_checkpoint(tmp_path / "other", dataclasses.replace(description, image_names=description.image_names[::-1]), model)
+    args = ["train-nerf", "--data", str(small_survey), "--out", str(tmp_path / "o"), "--init-from"]
+    assert export_main(args + [str(tmp_path / "ours"), "--grid", "1", "1"]) == 2
+    assert "--init-from keeps the map's layout, fields and sampling: drop --grid" in capsys.readouterr().err
+    assert export_main(args + [str(tmp_path / "other")]) == 2
+    assert "other: the map's 48 appearance rows are not the dataset's 48 images (they first differ at row 0)" in capsys.readouterr().err
+    assert export_main(args + [str(tmp_path)]) == 2
+    assert "neither a map checkpoint (model.json) nor a tile pack (manifest.json)" in capsys.readouterr().err
+    assert export_main(["train-nerf", "--data", str(small_survey), "--out", str(tmp_path / "o")]) == 2
+    assert "--grid GX GY is required (unless --init-from MAP)" in capsys.readouterr().err

@@ -5,10 +5,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import signal
 import threading
-from collections.abc import Callable
 
 import cv2
 
@@ -18,6 +16,7 @@ from ..daemon.eventlog import EventLog, configure_logging
 from ..daemon.factory import build_localiser
 from ..daemon.service import Daemon
 from ..links.zenoh_io import session_config
+from ..parent_watch import watch_parent
 
 HELP = "Run the localisation daemon: camera frames from Zenoh in, VISION_POSITION_ESTIMATE to the autopilot out."
 
@@ -60,25 +59,6 @@ def _with_overrides(cfg: DaemonConfig, args: argparse.Namespace) -> DaemonConfig
     if args.zenoh_listen:
         zenoh = dataclasses.replace(zenoh, listen=tuple(args.zenoh_listen))
     return dataclasses.replace(cfg, daemon=daemon, mavlink=mavlink, zenoh=zenoh)
-
-
-#: How often --exit-with-parent looks at the parent process (seconds).
-PARENT_CHECK_S = 0.5
-
-
-def watch_parent(stop: threading.Event, on_exit: Callable[[], None], period_s: float = PARENT_CHECK_S) -> threading.Thread:
-    """Set ``stop`` (after ``on_exit()``) once this process's parent has exited: the process is
-    then re-parented, so ``os.getppid()`` changes. A daemon thread; it ends with ``stop``."""
-    parent = os.getppid()
-
-    def watch() -> None:
-        while not stop.wait(period_s):
-            if os.getppid() != parent:
-                on_exit()
-                stop.set()
-    thread = threading.Thread(target=watch, name="parent-watch", daemon=True)
-    thread.start()
-    return thread
 
 
 def run(args: argparse.Namespace) -> int:

@@ -21,6 +21,7 @@ from latitude_edge.nerf.renderer import MapRenderer
 
 from ..nerf_training.evaluation import evaluate_views
 from ..nerf_training.grid import grid_layout
+from ..nerf_training.init_map import appearance_rows, check_map_fits, load_init_map
 from ..nerf_training.report import write_report
 from ..nerf_training.trainer import TrainSettings, train_cells
 
@@ -32,8 +33,12 @@ PROFILE_SAMPLES = {"paper": (256, 512), "edge": (64, 64)}
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", type=Path, required=True, help="dataset root (upstream Mega-NeRF layout)")
-    p.add_argument("--grid", type=int, nargs=2, metavar=("GX", "GY"), required=True, help="cell grid (upstream --grid_dim)")
-    p.add_argument("--profile", choices=sorted(PROFILE_SAMPLES), default="edge", help="architecture and sampling profile")
+    p.add_argument("--grid", type=int, nargs=2, metavar=("GX", "GY"), help="cell grid (upstream --grid_dim; required unless --init-from)")
+    p.add_argument("--init-from", type=Path, metavar="MAP",
+                   help="start from this map's weights (a map checkpoint or a tile pack built on the same dataset) and keep "
+                        "its layout, fields and sampling (e.g. a fine-tune with --band-truncation); excludes --grid, "
+                        "--profile, --samples, --altitude-range and --boundary-margin")
+    p.add_argument("--profile", choices=sorted(PROFILE_SAMPLES), default=None, help="architecture and sampling profile (default: edge)")
     p.add_argument("--out", type=Path, required=True, help="output map checkpoint directory (resumes if it holds a run)")
     p.add_argument("--iterations", type=int, default=TrainSettings.iterations, help="training steps per cell")
     p.add_argument("--batch-rays", type=int, default=TrainSettings.batch_rays, help="rays per step")
@@ -47,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="metric DRB down-coordinates of the geometry slab (default: from the dataset side file)")
     p.add_argument("--assign-samples", type=int, default=TrainSettings.assign_samples,
                    help="samples per ray for the cell assignment (upstream 1000)")
-    p.add_argument("--boundary-margin", type=float, default=1.15, help="cell overlap (upstream 1.15)")
+    p.add_argument("--boundary-margin", type=float, default=None, help="cell overlap (default: upstream's 1.15)")
     p.add_argument("--eval-every", type=int, default=TrainSettings.eval_every, help="steps between held-out PSNR checks")
     p.add_argument("--checkpoint-every", type=int, default=TrainSettings.checkpoint_every, help="steps between checkpoints")
     p.add_argument("--precision", choices=(*PRECISIONS, AUTO), default="float32",
@@ -91,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         dataset = load_dataset(args.data)
     except DatasetError as e:
         raise UserError(str(e)) from None
-    description = _describe(args, dataset)
+    description = _init_description(args, dataset) if args.init_from is not None else _describe(args, dataset)
     has_depth = any(r.depth_path is not None for r in dataset.records)
     depth_weight = args.depth_weight if args.depth_weight is not None else (0.01 if has_depth else 0.0)
     settings = TrainSettings(iterations=args.iterations, batch_rays=args.batch_rays, lr=args.lr, depth_weight=depth_weight,
@@ -99,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
                              pixels_per_image=args.pixels_per_image, assign_samples=args.assign_samples, seed=args.seed, bf16=precision == "bfloat16",
                              depth_guided=tuple(args.depth_guided) if args.depth_guided else None,
                              depth_guided_sigma_m=args.depth_guided_sigma, band_truncation=args.band_truncation,
-                             band_truncation_min=args.band_truncation_min)
+                             band_truncation_min=args.band_truncation_min,
+                             init_from=None if args.init_from is None else str(args.init_from))
     try:
         training = train_cells(dataset, description, args.out, settings, workers=args.workers)
     except ValueError as e:
@@ -107,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
     description, model = load_map_checkpoint(args.out)
     renderer = MapRenderer(model.eval(), description.normalisation, description.sampling)
     views = evaluate_views(renderer, dataset, list(dataset.split("val")))
-    meta = {"data": str(args.data), "profile": args.profile, "grid": list(args.grid), "wall_time_s": time.perf_counter() - t0}
+    meta = {"data": str(args.data), "profile": args.profile or ("edge" if args.init_from is None else "of the initial map"), "grid": list(description.layout.grid_dim),
+            "init_from": None if args.init_from is None else str(args.init_from), "wall_time_s": time.perf_counter() - t0}
     report = write_report(args.out, training, views, meta)
     val = report["val"]
     print(f"wrote {args.out} (map checkpoint, report.md, report.json, val_views.png, curves.png)")
@@ -117,17 +124,35 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _init_description(args: argparse.Namespace, dataset) -> MapDescription:
+    """The description of the ``--init-from`` map, checked against the dataset and the options."""
+    given = [flag for flag, value in (("--grid", args.grid), ("--profile", args.profile), ("--samples", args.samples),
+                                      ("--altitude-range", args.altitude_range), ("--boundary-margin", args.boundary_margin))
+             if value is not None]
+    if given:
+        raise UserError(f"--init-from keeps the map's layout, fields and sampling: drop {', '.join(given)}")
+    try:
+        description, _ = load_init_map(args.init_from)
+        check_map_fits(description, dataset, args.init_from)
+    except ValueError as e:  # MapFileError / TilePackError name the file
+        raise UserError(str(e)) from None
+    return description
+
+
 def _describe(args: argparse.Namespace, dataset) -> MapDescription:
+    if args.grid is None:
+        raise UserError("--grid GX GY is required (unless --init-from MAP)")
+    profile_name = args.profile or "edge"
     norm = dataset.normalisation
     altitude = args.altitude_range if args.altitude_range is not None else dataset.ray_altitude_range_m
     if altitude is None:
         raise UserError(f"{args.data}: no ray_altitude_range in the dataset side file; pass --altitude-range TOP GROUND (metres, DRB down)")
-    coarse, fine = args.samples if args.samples is not None else PROFILE_SAMPLES[args.profile]
+    coarse, fine = args.samples if args.samples is not None else PROFILE_SAMPLES[profile_name]
     sampling = SamplingConfig(coarse, fine, near=1.0 / norm.pose_scale_factor, far=2.0,
                               altitude_range=(norm.altitude_to_normalised(altitude[0]), norm.altitude_to_normalised(altitude[1])))
     positions = np.stack([r.c2w_normalised[:, 3] for r in dataset.records])
-    layout = grid_layout(positions, tuple(args.grid), args.boundary_margin)
-    names = [r.name for r in sorted((r for r in dataset.records if r.appearance_index is not None), key=lambda r: r.appearance_index)]
-    profile = FieldConfig.paper if args.profile == "paper" else FieldConfig.edge
+    layout = grid_layout(positions, tuple(args.grid), 1.15 if args.boundary_margin is None else args.boundary_margin)
+    names = appearance_rows(dataset)
+    profile = FieldConfig.paper if profile_name == "paper" else FieldConfig.edge
     field = profile(dataset.appearance_count)
     return MapDescription(norm, dataset.geo_reference, sampling, layout, [field] * layout.cell_count, names)

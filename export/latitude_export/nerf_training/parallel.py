@@ -8,14 +8,18 @@ for the one process). Workers are spawned (not forked: the parent's OpenMP pool 
 loads the dataset and builds the same rays (:func:`~.trainer.build_cell_rays` is deterministic),
 then trains its cells (``c = k, k + N, ...`` for worker k of N) with :func:`~.trainer.train_cell`,
 which writes only that cell's files. Progress, log lines and each finished cell's record come
-back over a queue; a worker's exception or death stops the others and is raised here.
+back over a queue; a worker's exception or death stops the others and is raised here. A worker
+whose trainer dies without stopping it (SIGTERM or SIGKILL skips the clean-up) exits on its own
+(:func:`~latitude_edge.parent_watch.watch_parent`), so no orphan keeps training.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import queue as queue_module
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -26,11 +30,14 @@ import torch
 
 from latitude_edge.dataset import Dataset, load_dataset
 from latitude_edge.maps.description import MapDescription
+from latitude_edge.parent_watch import watch_parent
 
 from .trainer import SectionTimer, TrainSettings, build_cell_rays, status_line, train_cell
 
 #: Seconds between checks that every worker is still alive while no message arrives.
 _POLL_S = 0.5
+#: Exit status of a worker that found its trainer gone.
+ORPHANED_EXIT = 3
 
 
 def train_in_workers(dataset: Dataset, description: MapDescription, out_dir: Path, settings: TrainSettings,
@@ -50,7 +57,7 @@ def train_in_workers(dataset: Dataset, description: MapDescription, out_dir: Pat
     messages = ctx.Queue()
     procs = [ctx.Process(target=_worker_main, name=f"train-cells-{k}",
                          args=(k, str(dataset.root), description.to_dict(), settings, cells[k::workers],
-                               str(out_dir), threads, messages))
+                               str(out_dir), threads, messages, os.getpid()))
              for k in range(workers)]
     log(f"training {n_cells} cells in {workers} worker processes, {threads} torch thread(s) each")
     records: dict[int, dict[str, Any]] = {}
@@ -121,8 +128,10 @@ def _early_exit(procs: list[mp.Process], finished: set[int]) -> str | None:
 
 
 def _worker_main(k: int, root: str, description: dict[str, Any], settings: TrainSettings, cells: list[int], out_dir: str,
-                 threads: int, messages: Any) -> None:
-    """Entry point of worker ``k``: rays, then its cells; every outcome goes onto ``messages``."""
+                 threads: int, messages: Any, trainer_pid: int) -> None:
+    """Entry point of worker ``k``: rays, then its cells; every outcome goes onto ``messages``.
+    Exits at once with :data:`ORPHANED_EXIT` when process ``trainer_pid`` stops being its parent."""
+    watch_parent(threading.Event(), lambda: os._exit(ORPHANED_EXIT), parent=trainer_pid)
     cell = None
     try:
         torch.set_num_threads(threads)

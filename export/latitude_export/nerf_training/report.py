@@ -35,7 +35,7 @@ def write_report(out_dir: Path, training: dict[str, Any], views: list[ViewResult
     report = {"meta": meta, "val": summary, "training": {k: v for k, v in training.items() if k != "settings"},
               "settings": training.get("settings")}
     (out_dir / "report.json").write_text(json.dumps(report, indent=1))
-    lines = ["# Map training report", "", f"- data: `{meta.get('data')}`", f"- profile: {meta.get('profile')}, grid {meta.get('grid')}",
+    lines = ["# Map training report", "", f"- data: `{meta.get('data')}`", f"- profile: {meta.get('profile')}, grid {meta.get('grid')}" + (f", fine-tuned from `{meta['init_from']}`" if meta.get("init_from") else ""),
              f"- wall time: {meta.get('wall_time_s', 0) / 60:.1f} min", ""]
     if summary:
         depth = summary["depth_median_err_m"]

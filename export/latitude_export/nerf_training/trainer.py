@@ -39,6 +39,7 @@ from latitude_edge.nerf.renderer import render_rays
 
 from .cell_assignment import assign_rays
 from .depth_guided import render_depth_guided
+from .init_map import init_cell
 from .ray_table import RayTable, build_ray_table
 from .resume import (STATE_FORMAT, cell_adam_path, cell_field_path, load_optimizer, read_cell_record, read_state,
                      save_optimizer, write_cell_record, write_state)
@@ -58,6 +59,8 @@ class TrainSettings:
     through a random hard low-pass of both encodings (bands ``k <= f L`` kept, ``f`` uniform in
     [``band_truncation_min``, 1]; :func:`band_truncation_weights`), so that the field renders a
     usable image under the truncated masks a TDLF pose optimisation starts with; 0: never (upstream).
+    ``init_from``: a map (checkpoint or tile pack, :mod:`.init_map`) whose cells' weights the
+    cells start from instead of a fresh initialisation (``None``).
     """
 
     iterations: int = 2000
@@ -76,6 +79,7 @@ class TrainSettings:
     depth_guided_sigma_m: float = 1.0
     band_truncation: float = 0.0
     band_truncation_min: float = 0.4
+    init_from: str | None = None
 
 
 class SectionTimer:
@@ -191,8 +195,11 @@ def build_cell_rays(dataset: Dataset, description: MapDescription, settings: Tra
 
 
 def initial_field(description: MapDescription, settings: TrainSettings, c: int) -> MegaNeRFField:
-    """Cell ``c``'s freshly initialised field: all cells are built in layout order from
-    ``settings.seed``, so a cell starts the same whichever process trains it."""
+    """Cell ``c``'s starting field: the ``settings.init_from`` map's cell, else a fresh one (all
+    cells are built in layout order from ``settings.seed``, so a cell starts the same whichever
+    process trains it)."""
+    if settings.init_from is not None:
+        return init_cell(Path(settings.init_from), description, c)
     torch.manual_seed(settings.seed)
     return [MegaNeRFField(f) for f in description.fields][c]
 
