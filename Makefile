@@ -34,7 +34,8 @@ demo: $(STAMP)
 	  rm -rf $(OUT)/survey-seed0 && $(BIN)/latitude-export synth --seed 0 --preset default --out $(OUT)/survey-seed0; \
 	fi
 
-# Rebuilds the demo map from scratch: survey, test flight, video (bench refine-vs-track), Mega-NeRF cells (edge profile), tile pack.
+# Rebuilds the demo map from scratch: survey, test flight, video (bench refine-vs-track), Mega-NeRF cells (edge profile), a
+# 6000-step band-truncated fine-tune of them (session 14: TDLF converges from its first, 40 % mask), tile pack.
 # The training settings are the ones the committed map was built with (docs/results/demo-map/); since session 13 the
 # four cells train two at a time in two worker processes (--workers 2: 1.5x the steps per second; the committed map was
 # trained one cell after the other on two threads, so a rebuild differs from it in rounding and random draws only).
@@ -47,10 +48,16 @@ demo-assets: $(STAMP)
 	$(BIN)/latitude-export train-nerf --data $(RUNS)/survey-seed0 --grid 2 2 --profile edge --out $(RUNS)/demo-map-ckpt \
 	  --iterations 26000 --batch-rays 512 --lr 5e-3 --depth-guided 8 8 --precision auto --pixels-per-image 30000 \
 	  --assign-samples 64 --threads 2 --workers 2 --eval-every 2000 --checkpoint-every 2000 --samples 64 64
-	$(BIN)/latitude-export pack --checkpoint $(RUNS)/demo-map-ckpt --out $(DEMO)/map --tile-size 200
-	mkdir -p docs/results/demo-map
+	rm -rf $(RUNS)/demo-map-ft-ckpt
+	$(BIN)/latitude-export train-nerf --init-from $(RUNS)/demo-map-ckpt --data $(RUNS)/survey-seed0 --out $(RUNS)/demo-map-ft-ckpt \
+	  --iterations 6000 --batch-rays 512 --lr 1e-3 --depth-guided 8 8 --precision auto --pixels-per-image 30000 \
+	  --assign-samples 64 --threads 2 --workers 2 --eval-every 1000 --checkpoint-every 1000 --band-truncation 0.5
+	$(BIN)/latitude-export pack --checkpoint $(RUNS)/demo-map-ft-ckpt --out $(DEMO)/map --tile-size 200
+	mkdir -p docs/results/demo-map/base
 	cp $(RUNS)/demo-map-ckpt/report.md $(RUNS)/demo-map-ckpt/report.json $(RUNS)/demo-map-ckpt/val_views.png \
-	  $(RUNS)/demo-map-ckpt/curves.png docs/results/demo-map/
+	  $(RUNS)/demo-map-ckpt/curves.png docs/results/demo-map/base/
+	cp $(RUNS)/demo-map-ft-ckpt/report.md $(RUNS)/demo-map-ft-ckpt/report.json $(RUNS)/demo-map-ft-ckpt/val_views.png \
+	  $(RUNS)/demo-map-ft-ckpt/curves.png docs/results/demo-map/
 	rm -rf $(RUNS)/demo-regressor-ckpt
 	OMP_NUM_THREADS=1 $(BIN)/latitude-export train-regressor --data $(RUNS)/survey-seed0 --map $(DEMO)/map --out $(RUNS)/demo-regressor-ckpt \
 	  --profile edge --norm batch --input-size 120x60 --epochs 160 --lr 1e-3 --lr-final 1e-5 --threads 1 --aug-height-m 60 --aug-width-m 60 \
