@@ -12,9 +12,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 HERE = Path(__file__).parent
-MAPS = [("landscape_demo_map.json", "demo map (26k steps)", "grey"),
+MAPS = [("landscape_demo_map.json", "session-5 demo map (26k steps)", "grey"),
         ("landscape_plain_8k.json", "plain, 8k steps", "tab:blue"),
-        ("landscape_truncated_8k.json", "band-truncated, 8k steps", "tab:red")]
+        ("landscape_truncated_8k.json", "band-truncated, 8k steps", "tab:red"),
+        ("landscape_finetuned.json", "demo map fine-tuned, band-truncated (s14)", "tab:green")]
 docs = [(json.loads((HERE / f).read_text()), label, colour) for f, label, colour in MAPS if (HERE / f).exists()]
 images = list(docs[0][0]["images"])
 fig, axes = plt.subplots(2, len(images), figsize=(3.2 * len(images), 5.5), sharex=True)
