@@ -57,7 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint-every", type=int, default=TrainSettings.checkpoint_every, help="steps between checkpoints")
     p.add_argument("--precision", choices=(*PRECISIONS, AUTO), default="float32",
                    help="the field's matrix products: bfloat16 is CPU autocast (upstream trains with AMP), 2-3x faster "
-                        "with native bfloat16 instructions and refused without them (emulated: 5x slower); "
+                        "with native bfloat16 instructions and refused without them (emulated there: 5-12x slower); "
                         "auto: bfloat16 where native, else float32")
     p.add_argument("--depth-guided", type=int, nargs=2, metavar=("UNIFORM", "SURFACE"), default=None,
                    help="train with UNIFORM free-space + SURFACE samples around the known depth per ray "
