@@ -7,7 +7,7 @@ CPU autocast. Whether that pays depends entirely on the CPU:
   a demo keyframe renders in about half the time (0.44 against 0.82 s, machine-notes.md);
 - without them torch emulates it: on an AVX2-only AMD EPYC (December 2026) a 4 x 128 MLP on
   16 384 points took 0.9 s in bfloat16 against 0.07 s in float32, 12x slower, and map training
-  ran at 2.6 against 13.9 steps/s. A Jetson's Cortex-A78AE has no ``bf16`` either.
+  ran at 2.6 against about 20 steps/s (two workers). A Jetson's Cortex-A78AE has no ``bf16`` either.
 
 So ``"auto"`` (:func:`resolve_precision`) picks bfloat16 only where the CPU has it natively, and
 :func:`require_native` lets a daemon or a trainer refuse an explicit ``"bfloat16"`` that would
