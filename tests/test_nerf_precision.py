@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from latitude_edge.nerf import precision
-from latitude_edge.nerf.precision import cpu_flags, require_native, resolve_precision
+from latitude_edge.nerf.precision import cpu_flags, lists_native_bfloat16, require_native, resolve_precision
 
 # Excerpts of /proc/cpuinfo: an AVX2-only AMD EPYC (this project's machine in session 14), an
 # AVX-512 BF16 EPYC, a Sapphire Rapids Xeon (AMX) and a Jetson Orin's Cortex-A78AE (no bf16).
@@ -20,7 +20,7 @@ NEOVERSE_V1 = "processor\t: 0\nFeatures\t: fp asimd sve asimdhp bf16 i8mm svebf1
 @pytest.mark.parametrize("text, native", [(AVX2_EPYC, False), (BF16_EPYC, True), (AMX_XEON, True),
                                           (ORIN, False), (NEOVERSE_V1, True), ("", False)])
 def test_native_bfloat16_is_read_from_the_cpu_flags(text, native):
-    assert bool(cpu_flags(text) & precision.NATIVE_BF16_FLAGS) is native
+    assert lists_native_bfloat16(text) is native
 
 
 def test_cpu_flags_reads_only_flag_lines():

@@ -55,15 +55,20 @@ def cpu_flags(cpuinfo: str) -> frozenset[str]:
     return frozenset(words)
 
 
+def lists_native_bfloat16(cpuinfo: str) -> bool:
+    """Whether ``cpuinfo`` (the text of ``/proc/cpuinfo``) lists one of :data:`NATIVE_BF16_FLAGS`."""
+    return bool(cpu_flags(cpuinfo) & NATIVE_BF16_FLAGS)
+
+
 @functools.lru_cache(maxsize=1)
 def native_bfloat16() -> bool:
-    """Whether this CPU has native bfloat16 matrix instructions (:data:`NATIVE_BF16_FLAGS` in
-    ``/proc/cpuinfo``); ``False`` where that file cannot be read (not Linux)."""
+    """Whether this CPU has native bfloat16 matrix instructions (:func:`lists_native_bfloat16`
+    of ``/proc/cpuinfo``); ``False`` where that file cannot be read (not Linux)."""
     try:
         text = _CPUINFO.read_text(errors="replace")
     except OSError:
         return False
-    return bool(cpu_flags(text) & NATIVE_BF16_FLAGS)
+    return lists_native_bfloat16(text)
 
 
 def resolve_precision(precision: str, where: str, native: bool | None = None) -> str:

@@ -10,6 +10,7 @@ elsewhere in the field and the embeddings would index other images.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -23,9 +24,11 @@ from latitude_edge.nerf.field import MegaNeRFField
 from latitude_edge.nerf.mega_nerf import MegaNeRF
 
 
+@functools.lru_cache(maxsize=1)
 def load_init_map(path: Path) -> tuple[MapDescription, MegaNeRF]:
     """The map at ``path``: a map checkpoint (``model.json``, as ``train-nerf`` writes) or a tile
-    pack (``manifest.json``); every cell's SHA-256 is checked. Raises ``ValueError`` naming the path."""
+    pack (``manifest.json``); every cell's SHA-256 is checked. Raises ``ValueError`` naming the path.
+    Cached: a process that trains several cells reads the map once (callers copy, never modify it)."""
     if (path / MODEL_FILE).is_file():
         return load_map_checkpoint(path)
     if (path / MANIFEST_FILE).is_file():
