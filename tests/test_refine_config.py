@@ -38,6 +38,24 @@ def test_with_steps_caps_the_step_dependent_settings():
         edge.with_steps(0)
 
 
+def test_stretched_follows_the_same_curve_over_more_steps():
+    edge = preset("edge")
+    long = edge.stretched(3)
+    assert (long.steps, long.min_steps, long.precise_from_step) == (900, 600, 450)
+    for k in (0, 40, 150, 299):
+        assert long.lr_decay_base ** (3 * k / long.lr_decay_steps) == pytest.approx(edge.lr_decay_base ** (k / edge.lr_decay_steps))
+        assert long.band_schedule().weights(10, 3 * k).tolist() == edge.band_schedule().weights(10, k).tolist()
+    assert long.replace(steps=300, lr_decay_steps=60.0, band_update_every=20, precise_from_step=150, min_steps=200) == edge
+    assert preset("paper").stretched(2).precise_from_step is None
+    with pytest.raises(ValueError, match="stretch factor"):
+        edge.stretched(0)
+
+
+def test_thorough_preset_is_edge_stretched_with_more_rays():
+    assert preset("thorough") == preset("edge").stretched(3).replace(rays_per_step=512, average_last_steps=90)
+    assert preset("edge").average_last_steps == 0
+
+
 @pytest.mark.parametrize("key, value, message", [
     ("steps", 0, "refine.steps"),
     ("lr", -1.0, "refine.lr"),
@@ -45,6 +63,7 @@ def test_with_steps_caps_the_step_dependent_settings():
     ("parametrisation", "quaternion", "refine.parametrisation"),
     ("appearance", "first", "refine.appearance"),
     ("translation_unit_m", 0.0, "refine.translation_unit_m"),
+    ("average_last_steps", -1, "refine.average_last_steps"),
 ])
 def test_bad_values_name_the_key(key, value, message):
     with pytest.raises(ValueError, match=message):

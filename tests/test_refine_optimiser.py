@@ -5,6 +5,7 @@ import pytest
 
 from latitude_edge.nerf.renderer import MapRenderer
 from latitude_edge.refine import STOP_LOSS_PLATEAU, STOP_MAX_STEPS, STOP_POSE_CONVERGED, RefineConfig, method_config, pose_errors, refine_pose
+from latitude_edge.refine.parametrisation import mean_pose
 from test_refine_scene import (DIR_BANDS, XYZ_BANDS, build_renderer, gt_pose, observation, one_thread,  # noqa: F401
                                perturbed, scene_camera)
 
@@ -50,6 +51,19 @@ def test_latitude_recovers_a_small_perturbation(scene):
     assert np.allclose(res.history.poses[0], START) and np.allclose(res.history.poses[-1], res.c2w)
     assert res.history.learning_rates[0] == 0.01 and np.isclose(res.history.learning_rates[15], 0.008)
     assert res.to_dict()["history"]["poses"][0] == START.tolist()
+
+
+def test_averaging_returns_the_mean_of_the_last_iterates(scene):
+    renderer, image = scene
+    cfg = FAST.replace(steps=30, pose_every=1)
+    last = refine_pose(image, scene_camera(), START, renderer, cfg)
+    averaged = refine_pose(image, scene_camera(), START, renderer, cfg.replace(average_last_steps=8))
+    assert [np.allclose(a, b) for a, b in zip(averaged.history.poses, last.history.poses)] == [True] * 31
+    assert np.allclose(averaged.c2w, mean_pose(last.history.poses[-8:]))
+    assert not np.allclose(averaged.c2w, last.c2w) and "pose averaged over the last 8 steps" in averaged.notes
+    assert "pose averaged" not in " ".join(last.notes)
+    longer = refine_pose(image, scene_camera(), START, renderer, cfg.replace(average_last_steps=100))
+    assert np.allclose(longer.c2w, mean_pose(last.history.poses[1:]))  # all 30 steps, not the initial pose
 
 
 def test_band_weights_seen_per_step_follow_eq_10(scene):

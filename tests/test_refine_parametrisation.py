@@ -1,10 +1,11 @@
 """Pose parametrisations: the tangent-plane left update and the raw-matrix (iNeRF) baseline."""
 
 import numpy as np
+import pytest
 import torch
 
 from latitude_edge.geometry import se3_exp, se3_log, so3_exp, to_homogeneous
-from latitude_edge.refine.parametrisation import MatrixPose, TangentPose, project_to_so3
+from latitude_edge.refine.parametrisation import MatrixPose, TangentPose, mean_pose, project_to_so3
 
 RNG = np.random.default_rng(7)
 
@@ -79,3 +80,16 @@ def test_matrix_pose_leaves_so3_and_is_projected_back():
     assert np.allclose(project_to_so3(c2w0[:, :3]), c2w0[:, :3])
     # A reflection-like input still gives a proper rotation.
     assert np.linalg.det(project_to_so3(np.diag([1.0, 1.0, -1.0]))) > 0
+
+
+def test_mean_pose_averages_centres_and_rotations():
+    def yawed(deg, t):
+        a = np.radians(deg)
+        r = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        return np.concatenate([r, np.asarray(t, float)[:, None]], 1)
+    mean = mean_pose([yawed(2.0, [1.0, 0.0, 3.0]), yawed(-2.0, [3.0, 2.0, 3.0]), yawed(0.0, [2.0, 1.0, 0.0])])
+    assert np.allclose(mean, yawed(0.0, [2.0, 1.0, 2.0]))
+    one = yawed(5.0, [1.0, 2.0, 3.0])
+    assert np.allclose(mean_pose([one]), one)
+    with pytest.raises(ValueError, match="at least one pose"):
+        mean_pose([])

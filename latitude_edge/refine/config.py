@@ -21,6 +21,15 @@ steps). Why the edge preset differs, as measured on the demo map and test flight
 - early stop on the pose alone, after 200 steps: with 256 rays the loss is too noisy for the
   plateau rule, which stopped 4 m starts at ~1 m.
 
+``thorough`` is the edge refinement stretched over three times the steps (900; learning rate,
+bands and samples per ray follow the same curve, :meth:`RefineConfig.stretched`) with twice the
+rays (512), returning the mean pose of its last 90 steps; about six times the edge time, for
+offline evaluation and any fix without a deadline. From 8 m + 8 deg on the demo map, edge runs
+were still descending at step 300 (000000: 8 m -> 2.8 m, moving ~0.3 m per 30 steps; 000047
+0.17 m); stretched, 000047's iterates wandered 0.04-0.2 m about the truth over the last 300
+steps, and their mean over the last 90 was 0.02 m / 0.03 deg from it where the last iterate was
+0.10 m.
+
 On the shared two-core development machine one edge step through a 4x128 cell took 0.12-0.35 s
 with one torch thread (load-dependent): 40-100 s per refinement.
 """
@@ -87,6 +96,11 @@ class RefineConfig:
     not ``None``) once the mean loss of the last window is not ``converge_loss_rel`` (a
     fraction) below that of the window before (:mod:`latitude_edge.refine.stopping`).
 
+    Result: with ``average_last_steps`` N > 0 the returned pose is the mean (:func:`~latitude_edge.refine.parametrisation.mean_pose`)
+    of the poses after the last N steps taken (all of them if fewer), Polyak-Ruppert averaging:
+    with a few hundred rays per step the converged iterates wander about the minimum; 0: the
+    last pose.
+
     Reporting: residuals before / after on ``eval_rays`` fixed random pixels (``None``:
     ``rays_per_step``) at full bandwidth; the pose is recorded every ``pose_every`` steps.
     ``seed`` seeds the pixel sampling.
@@ -122,6 +136,7 @@ class RefineConfig:
     converge_rotation_deg: float = 0.05
     converge_loss_rel: float | None = 0.01
     min_steps: int = 0
+    average_last_steps: int = 0
     eval_rays: int | None = None
     pose_every: int = 10
     seed: int = 0
@@ -130,7 +145,7 @@ class RefineConfig:
         for name in ("steps", "rays_per_step", "band_update_every", "max_keypoints", "dilation_kernel",
                      "appearance_candidates", "converge_window", "pose_every"):
             _check_int(name, getattr(self, name), 1)
-        for name in ("dilation_iterations", "min_steps", "seed", "appearance_warmup_steps"):
+        for name in ("dilation_iterations", "min_steps", "seed", "appearance_warmup_steps", "average_last_steps"):
             _check_int(name, getattr(self, name), 0)
         for name in ("coarse_samples", "fine_samples", "eval_rays", "appearance_index", "precise_from_step"):
             if getattr(self, name) is not None:
@@ -163,6 +178,18 @@ class RefineConfig:
         precise = None if self.precise_from_step is None else round(self.precise_from_step * steps / self.steps)
         return self.replace(steps=steps, min_steps=min(self.min_steps, steps),
                             band_update_every=min(self.band_update_every, steps), precise_from_step=precise)
+
+    def stretched(self, factor: int) -> "RefineConfig":
+        """The same refinement over ``factor`` times the steps: every step-counted setting
+        (``steps``, ``lr_decay_steps``, ``band_update_every``, ``precise_from_step``,
+        ``min_steps``) multiplied by ``factor``, so that step k * factor of the copy has the
+        learning rate, bands and samples per ray of step k of this one. Rays per step, the
+        appearance warm-up and the convergence window are kept."""
+        _check_int("stretch factor", factor, 1)
+        precise = None if self.precise_from_step is None else self.precise_from_step * factor
+        return self.replace(steps=self.steps * factor, lr_decay_steps=self.lr_decay_steps * factor,
+                            band_update_every=self.band_update_every * factor, precise_from_step=precise,
+                            min_steps=self.min_steps * factor)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -200,6 +227,7 @@ PRESETS: dict[str, RefineConfig] = {
                          appearance_lr=0.05, convergence=True, converge_window=20, converge_loss_rel=None,
                          min_steps=200, precise_from_step=150),
 }
+PRESETS["thorough"] = PRESETS["edge"].stretched(3).replace(rays_per_step=512, average_last_steps=90)
 
 
 def preset(name: str, **overrides: Any) -> RefineConfig:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 
@@ -24,7 +25,7 @@ from ..camera import PinholeCamera
 from ..nerf.renderer import MapRenderer
 from .appearance import Appearance, choose_appearance
 from .config import RefineConfig
-from .parametrisation import make_parametrisation
+from .parametrisation import make_parametrisation, mean_pose
 from .pixel_sampling import PixelSampler
 from .result import STOP_MAX_STEPS, RefineHistory, RefineResult
 from .stopping import ConvergenceMonitor
@@ -94,6 +95,7 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
         base_lrs = [g["lr"] for g in groups]
 
         stop_reason, steps_done = STOP_MAX_STEPS, 0
+        recent: deque[np.ndarray] = deque(maxlen=config.average_last_steps)  # empty when 0
         for step in range(config.steps):
             decay = config.lr_decay_base ** (step / config.lr_decay_steps)
             for group, base in zip(optimiser.param_groups, base_lrs):
@@ -108,6 +110,7 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
             steps_done = step + 1
 
             c2w_now = pose.c2w_final()
+            recent.append(c2w_now)
             history.losses.append(loss)
             history.xyz_bands_on.append(float(xyz_w.sum()))
             history.dir_bands_on.append(float(dir_w.sum()))
@@ -124,10 +127,12 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
                     stop_reason = reason
                     break
 
-        c2w_final = pose.c2w_final()
         if history.pose_steps[-1] != steps_done - 1:
             history.pose_steps.append(steps_done - 1)
-            history.poses.append(c2w_final)
+            history.poses.append(pose.c2w_final())
+        c2w_final = mean_pose(list(recent)) if recent else pose.c2w_final()
+        if recent:
+            notes.append(f"pose averaged over the last {len(recent)} steps")
         final_residual = residual(c2w_final, appearance)
 
     return RefineResult(c2w=c2w_final, stop_reason=stop_reason, steps=steps_done, initial_residual=initial_residual,

@@ -88,6 +88,17 @@ def project_to_so3(m: np.ndarray) -> np.ndarray:
     return u @ np.diag([1.0, 1.0, d]) @ vt
 
 
+def mean_pose(c2ws: list[np.ndarray]) -> np.ndarray:
+    """Mean of metric c2w poses (each (3, 4)): the mean camera centre and the chordal mean
+    rotation (the nearest rotation to the sum of the rotation blocks). For poses within a few
+    degrees of each other, as the iterates of a converged refinement are, it is the Karcher mean
+    to second order."""
+    if not c2ws:
+        raise ValueError("mean_pose: expected at least one pose")
+    stack = np.stack([np.asarray(c, np.float64) for c in c2ws])
+    return np.concatenate([project_to_so3(stack[:, :, :3].sum(0)), stack[:, :, 3:].mean(0)], 1)
+
+
 def make_parametrisation(name: str, c2w0: np.ndarray, translation_unit_m: float) -> TangentPose | MatrixPose:
     """``"tangent"`` -> :class:`TangentPose`, ``"matrix"`` -> :class:`MatrixPose`."""
     if name == "tangent":

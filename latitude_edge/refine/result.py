@@ -42,7 +42,8 @@ class RefineHistory:
 class RefineResult:
     """Outcome of :func:`latitude_edge.refine.refine_pose`.
 
-    ``c2w``: refined metric c2w (3, 4) float64 (a proper rigid pose). ``stop_reason``:
+    ``c2w``: refined metric c2w (3, 4) float64 (a proper rigid pose; with
+    ``average_last_steps`` the mean of the last iterates, which ``history`` keeps). ``stop_reason``:
     :data:`STOP_MAX_STEPS`, :data:`STOP_POSE_CONVERGED` or :data:`STOP_LOSS_PLATEAU`. ``steps``: Adam steps taken.
     ``initial_residual`` / ``final_residual``: photometric MSE at the initial / refined pose on
     the same fixed random pixels at full bandwidth. ``wall_time_s``: seconds for the whole call.

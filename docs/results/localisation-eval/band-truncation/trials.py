@@ -1,13 +1,14 @@
 """Refinements from 8 m + 8 deg (Table IV's start, alpha0 40 %) on chosen test-flight images of a
-map, for manifold + TDLF (``latitude``) and manifold only, with the eval's edge preset and its
-Table IV seeds (image i of the list gets ``trial_seed(0, "IV", 0, i)``). Run from the repository
-root, one thread:
+map, for manifold + TDLF (``latitude``) and manifold only, with a refinement preset (default the
+eval's edge) and the eval's Table IV seeds (image i of the list gets ``trial_seed(0, "IV", 0, i)``).
+Run from the repository root, one thread:
 
-    python docs/results/localisation-eval/band-truncation/trials.py MAP OUT.json IMAGE[,IMAGE...] [METHOD,... [FIRST]]
+    python docs/results/localisation-eval/band-truncation/trials.py MAP OUT.json IMAGE[,IMAGE...] [METHOD,... [FIRST [PRESET]]]
 
 METHODs: ``latitude`` (manifold + TDLF) and/or ``manifold`` (default both); FIRST: the list
 position of the first IMAGE for the seeds (default 0), so a later batch of images continues the
-seed sequence of an earlier one.
+seed sequence of an earlier one; PRESET: the refinement preset (default ``edge``; ``thorough``:
+edge stretched over 900 steps of 512 rays).
 """
 import json
 import sys
@@ -25,8 +26,9 @@ torch.set_num_threads(1)
 map_dir, out_path, images = sys.argv[1], Path(sys.argv[2]), sys.argv[3].split(",")
 methods = sys.argv[4].split(",") if len(sys.argv) > 4 else ["latitude", "manifold"]
 first = int(sys.argv[5]) if len(sys.argv) > 5 else 0
+preset_name = sys.argv[6] if len(sys.argv) > 6 else "edge"
 _, renderer = load_map(map_dir)
-runner = TrialRunner(load_dataset(Path("runs/testflight-seed0"), ("test",)), renderer, preset("edge"))
+runner = TrialRunner(load_dataset(Path("runs/testflight-seed0"), ("test",)), renderer, preset(preset_name))
 rows = []
 for i, image in enumerate(images, start=first):
     seed = trial_seed(0, "IV", 0, i)
@@ -39,4 +41,4 @@ for i, image in enumerate(images, start=first):
                          initial_deg=r.initial_rotation_deg, final_m=r.final_translation_m,
                          final_deg=r.final_rotation_deg, steps=r.steps, seconds=r.seconds))
         print(json.dumps(rows[-1]), flush=True)
-out_path.write_text(json.dumps({"map": map_dir, "trials": rows}, indent=1))
+out_path.write_text(json.dumps({"map": map_dir, "preset": preset_name, "trials": rows}, indent=1))
