@@ -96,10 +96,10 @@ class RefineConfig:
     not ``None``) once the mean loss of the last window is not ``converge_loss_rel`` (a
     fraction) below that of the window before (:mod:`latitude_edge.refine.stopping`).
 
-    Result: with ``average_last_steps`` N > 0 the returned pose is the mean (:func:`~latitude_edge.refine.parametrisation.mean_pose`)
-    of the poses after the last N steps taken (all of them if fewer), Polyak-Ruppert averaging:
-    with a few hundred rays per step the converged iterates wander about the minimum; 0: the
-    last pose.
+    Result: with ``average_last_steps`` N > 0 the returned pose is the mean
+    (:func:`~latitude_edge.refine.parametrisation.mean_pose`) of the poses after the last N steps
+    taken (all of them if fewer), Polyak-Ruppert averaging: with a few hundred rays per step the
+    converged iterates wander about the minimum; 0: the last pose.
 
     Reporting: residuals before / after on ``eval_rays`` fixed random pixels (``None``:
     ``rays_per_step``) at full bandwidth; the pose is recorded every ``pose_every`` steps.

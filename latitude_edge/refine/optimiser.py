@@ -127,10 +127,11 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
                     stop_reason = reason
                     break
 
+        c2w_last = pose.c2w_final()
         if history.pose_steps[-1] != steps_done - 1:
             history.pose_steps.append(steps_done - 1)
-            history.poses.append(pose.c2w_final())
-        c2w_final = mean_pose(list(recent)) if recent else pose.c2w_final()
+            history.poses.append(c2w_last)
+        c2w_final = mean_pose(list(recent)) if recent else c2w_last
         if recent:
             notes.append(f"pose averaged over the last {len(recent)} steps")
         final_residual = residual(c2w_final, appearance)
