@@ -24,6 +24,7 @@ from latitude_edge.geometry import (
     left_update,
     matrix_to_euler321,
     matrix_to_quat,
+    quat_mean,
     quat_normalize,
     quat_to_matrix,
     se3_exp,
@@ -475,3 +476,18 @@ def test_euler321_float32_and_batches():
     r = euler321_to_matrix(rpy)
     assert r.dtype == torch.float32 and r.shape == (2, 3, 3)
     assert_close(matrix_to_euler321(r), rpy, atol=2e-6)
+
+
+def test_quat_mean_is_the_nearest_rotation_to_all_and_ignores_signs():
+    rng = np.random.default_rng(5)
+    axes = rng.normal(size=(6, 3))
+    angles = np.radians(rng.uniform(0.5, 10.0, size=(6, 1)))
+    q = torch.as_tensor(np.concatenate([np.cos(angles / 2), np.sin(angles / 2) * axes / np.linalg.norm(axes, axis=1, keepdims=True)], 1))
+    flipped = q * torch.tensor([1.0, -1.0, 1.0, -1.0, -1.0, 1.0], dtype=torch.float64)[:, None]
+    mean = quat_to_matrix(quat_mean(q)).numpy()
+    assert np.allclose(quat_to_matrix(quat_mean(flipped)).numpy(), mean)
+    # The Frobenius-nearest rotation to the sum of the matrices (SVD projection), computed apart.
+    u, _, vt = np.linalg.svd(quat_to_matrix(q).numpy().sum(0))
+    assert np.allclose(mean, u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt, atol=1e-10)
+    with pytest.raises(ValueError, match="quat_mean"):
+        quat_mean(torch.zeros(0, 4))

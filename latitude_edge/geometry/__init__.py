@@ -18,11 +18,12 @@ from .rotations import (
     euler321_to_matrix,
     matrix_to_euler321,
     quat_normalize,
+    quat_mean,
 )
 
 __all__ = [
     "hat", "vee", "so3_exp", "so3_log", "so3_left_jacobian", "so3_left_jacobian_inv",
     "se3_exp", "se3_log", "to_homogeneous", "left_update", "invert_pose", "geodesic_angle",
     "quat_to_matrix", "matrix_to_quat", "euler321_to_matrix", "matrix_to_euler321",
-    "quat_normalize",
+    "quat_normalize", "quat_mean",
 ]

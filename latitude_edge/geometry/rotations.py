@@ -54,6 +54,16 @@ def matrix_to_quat(r: torch.Tensor) -> torch.Tensor:
     return quat_normalize(q)
 
 
+def quat_mean(q: torch.Tensor) -> torch.Tensor:
+    """Average rotation of unit quaternions (N, 4), either sign of each: the dominant unit
+    eigenvector of ``sum q q^T`` (its sign as ``eigh`` gives it). Since ``||R(a) - R(b)||_F^2 = 8 (1 - (a . b)^2)``, it
+    is also the rotation nearest (Frobenius, summed) to the N rotation matrices."""
+    if q.ndim != 2 or q.shape[0] == 0 or q.shape[1] != 4:
+        raise ValueError(f"quat_mean: expected quaternions of shape (N >= 1, 4), got {tuple(q.shape)}")
+    _, vectors = torch.linalg.eigh(q.T @ q)
+    return vectors[:, -1]
+
+
 def euler321_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
     """(..., 3) ``(roll, pitch, yaw)`` radians -> ``Rz(yaw) Ry(pitch) Rx(roll)`` (..., 3, 3)."""
     roll, pitch, yaw = rpy.unbind(-1)

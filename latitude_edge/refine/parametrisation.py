@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..geometry import left_update
+from ..geometry import left_update, matrix_to_quat, quat_mean, quat_to_matrix
 
 
 class TangentPose:
@@ -89,14 +89,13 @@ def project_to_so3(m: np.ndarray) -> np.ndarray:
 
 
 def mean_pose(c2ws: list[np.ndarray]) -> np.ndarray:
-    """Mean of metric c2w poses (each (3, 4)): the mean camera centre and the chordal mean
-    rotation (the nearest rotation to the sum of the rotation blocks). For poses within a few
-    degrees of each other, as the iterates of a converged refinement are, it is the Karcher mean
-    to second order."""
+    """Mean of metric c2w poses (each (3, 4)): the mean camera centre and the average rotation
+    (:func:`~latitude_edge.geometry.quat_mean`, the rotation nearest to all the rotation blocks)."""
     if not c2ws:
         raise ValueError("mean_pose: expected at least one pose")
-    stack = np.stack([np.asarray(c, np.float64) for c in c2ws])
-    return np.concatenate([project_to_so3(stack[:, :, :3].sum(0)), stack[:, :, 3:].mean(0)], 1)
+    stack = torch.as_tensor(np.stack([np.asarray(c, np.float64) for c in c2ws]))
+    rotation = quat_to_matrix(quat_mean(matrix_to_quat(stack[:, :, :3])))
+    return torch.cat([rotation, stack[:, :, 3:].mean(0)], 1).numpy()
 
 
 def make_parametrisation(name: str, c2w0: np.ndarray, translation_unit_m: float) -> TangentPose | MatrixPose:

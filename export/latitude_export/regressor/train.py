@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from latitude_edge.dataset.reader import Dataset, ImageRecord
-from latitude_edge.geometry import geodesic_angle, quat_to_matrix
+from latitude_edge.geometry import geodesic_angle, quat_mean, quat_to_matrix
 from latitude_edge.prior import prepare_image
 
 from .augmentation import Synthesiser
@@ -80,11 +80,9 @@ def load_pose_images(dataset: Dataset, records: Sequence[ImageRecord], height: i
 
 
 def mean_pose(data: PoseImages) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean position (3,) metres and the average rotation's quaternion (4,) (dominant eigenvector
-    of ``sum q q^T``, sign-free) of a set."""
-    q = data.quaternions.double()
-    _, vectors = torch.linalg.eigh(q.T @ q)
-    return data.positions.double().mean(0), vectors[:, -1]
+    """Mean position (3,) metres and the average rotation's quaternion (4,)
+    (:func:`~latitude_edge.geometry.quat_mean`) of a set."""
+    return data.positions.double().mean(0), quat_mean(data.quaternions.double())
 
 
 @torch.no_grad()
