@@ -30,6 +30,12 @@ were still descending at step 300 (000000: 8 m -> 2.8 m, moving ~0.3 m per 30 st
 steps, and their mean over the last 90 was 0.02 m / 0.03 deg from it where the last iterate was
 0.10 m.
 
+``polished`` is ``thorough`` followed by up to 16 Levenberg-Marquardt iterations (4 on the
+appearance alone) on 8192 fixed pixels (:mod:`latitude_edge.refine.polish`): the thorough
+preset's iterates stop 0.2-0.4 m off along a low-curvature shift-and-turn direction that Adam's
+per-coordinate steps crawl along; from its results on the demo map, the polish took 000000 from
+0.39 to 0.27 m and 000005 from 0.24 to 0.15 m. About 20 s per iteration on one thread here.
+
 On the shared two-core development machine one edge step through a 4x128 cell took 0.12-0.35 s
 with one torch thread (load-dependent): 40-100 s per refinement.
 """
@@ -101,6 +107,12 @@ class RefineConfig:
     taken (all of them if fewer), Polyak-Ruppert averaging: with a few hundred rays per step the
     converged iterates wander about the minimum; 0: the last pose.
 
+    Polish: with ``polish_iterations`` > 0 that pose (and an optimised appearance vector) is then
+    refined by Levenberg-Marquardt on ``polish_rays`` fixed random pixels at full bandwidth and
+    the map's samples (:mod:`latitude_edge.refine.polish`), the first
+    ``polish_appearance_iterations`` moving the appearance alone; it stops early once no damping
+    lowers the error. The same for every method, so the ablation rows stay comparable.
+
     Reporting: residuals before / after on ``eval_rays`` fixed random pixels (``None``:
     ``rays_per_step``) at full bandwidth; the pose is recorded every ``pose_every`` steps.
     ``seed`` seeds the pixel sampling.
@@ -137,15 +149,19 @@ class RefineConfig:
     converge_loss_rel: float | None = 0.01
     min_steps: int = 0
     average_last_steps: int = 0
+    polish_iterations: int = 0
+    polish_appearance_iterations: int = 4
+    polish_rays: int = 8192
     eval_rays: int | None = None
     pose_every: int = 10
     seed: int = 0
 
     def __post_init__(self) -> None:
         for name in ("steps", "rays_per_step", "band_update_every", "max_keypoints", "dilation_kernel",
-                     "appearance_candidates", "converge_window", "pose_every"):
+                     "appearance_candidates", "converge_window", "pose_every", "polish_rays"):
             _check_int(name, getattr(self, name), 1)
-        for name in ("dilation_iterations", "min_steps", "seed", "appearance_warmup_steps", "average_last_steps"):
+        for name in ("dilation_iterations", "min_steps", "seed", "appearance_warmup_steps", "average_last_steps",
+                     "polish_iterations", "polish_appearance_iterations"):
             _check_int(name, getattr(self, name), 0)
         for name in ("coarse_samples", "fine_samples", "eval_rays", "appearance_index", "precise_from_step"):
             if getattr(self, name) is not None:
@@ -228,10 +244,11 @@ PRESETS: dict[str, RefineConfig] = {
                          min_steps=200, precise_from_step=150),
 }
 PRESETS["thorough"] = PRESETS["edge"].stretched(3).replace(rays_per_step=512, average_last_steps=90)
+PRESETS["polished"] = PRESETS["thorough"].replace(polish_iterations=16)
 
 
 def preset(name: str, **overrides: Any) -> RefineConfig:
-    """The preset ``name`` (``paper`` or ``edge``) with ``overrides`` applied."""
+    """The preset ``name`` (a key of :data:`PRESETS`) with ``overrides`` applied."""
     if name not in PRESETS:
         raise ValueError(f"refine preset: expected one of {sorted(PRESETS)}, got {name!r}")
     return PRESETS[name].replace(**overrides)

@@ -27,6 +27,7 @@ from .appearance import Appearance, choose_appearance
 from .config import RefineConfig
 from .parametrisation import make_parametrisation, mean_pose
 from .pixel_sampling import PixelSampler
+from .polish import polish_pose
 from .result import STOP_MAX_STEPS, RefineHistory, RefineResult
 from .stopping import ConvergenceMonitor
 
@@ -134,6 +135,8 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
         c2w_final = mean_pose(list(recent)) if recent else c2w_last
         if recent:
             notes.append(f"pose averaged over the last {len(recent)} steps")
+        if config.polish_iterations:
+            c2w_final = _polish(precise, camera, c2w_final, appearance, sampler, radius, config, history, notes)
         final_residual = residual(c2w_final, appearance)
 
     return RefineResult(c2w=c2w_final, stop_reason=stop_reason, steps=steps_done, initial_residual=initial_residual,
@@ -156,6 +159,25 @@ def _adam_step(optimiser: torch.optim.Optimizer, renderer: MapRenderer, camera: 
     loss.backward()
     optimiser.step()
     return loss.item()
+
+
+def _polish(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, appearance: Appearance,
+            sampler: PixelSampler, radius_m: float, config: RefineConfig, history: RefineHistory,
+            notes: list[str]) -> np.ndarray:
+    """Levenberg-Marquardt polish of metric ``c2w`` (3, 4) on ``config.polish_rays`` fixed pixels;
+    updates an optimised appearance vector in place, records the losses and a note; returns the
+    polished c2w."""
+    uv, observed = sampler.uniform(config.polish_rays)
+    cells = renderer.cells_near(c2w[:, 3], radius_m)
+    out = polish_pose(renderer, camera, c2w, uv, observed, appearance.tensor(), cells, config.polish_iterations,
+                      config.polish_appearance_iterations)
+    if out.appearance is not None:
+        with torch.no_grad():
+            appearance.vector.copy_(out.appearance)
+    history.polish_losses = out.losses
+    notes.append(f"Levenberg-Marquardt polish: {out.accepted} of {out.iterations} iterations accepted, "
+                 f"MSE {out.losses[0]:.6f} -> {out.losses[-1]:.6f} on {uv.shape[0]} pixels")
+    return out.c2w
 
 
 def _warm_up_appearance(renderer: MapRenderer, camera: PinholeCamera, c2w: torch.Tensor, appearance: Appearance,

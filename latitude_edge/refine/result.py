@@ -20,7 +20,8 @@ class RefineHistory:
     at the pose *before* the step's update. ``xyz_bands_on`` / ``dir_bands_on``: sum of the band
     weights in force (L when at full bandwidth). ``learning_rates``: the pose learning rate.
     ``pose_steps`` / ``poses``: metric c2w (3, 4) after those steps (step -1 = the initial pose).
-    ``cells``: the cells rendered at each step.
+    ``cells``: the cells rendered at each step. ``polish_losses``: with a polish, the MSE on its
+    pixels before it and after each accepted Levenberg-Marquardt step (empty without).
     """
 
     losses: list[float] = field(default_factory=list)
@@ -30,12 +31,13 @@ class RefineHistory:
     cells: list[list[int]] = field(default_factory=list)
     pose_steps: list[int] = field(default_factory=list)
     poses: list[np.ndarray] = field(default_factory=list)
+    polish_losses: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         """JSON-ready form (poses as nested lists)."""
         return {"losses": self.losses, "xyz_bands_on": self.xyz_bands_on, "dir_bands_on": self.dir_bands_on,
                 "learning_rates": self.learning_rates, "cells": self.cells, "pose_steps": self.pose_steps,
-                "poses": [p.tolist() for p in self.poses]}
+                "poses": [p.tolist() for p in self.poses], "polish_losses": self.polish_losses}
 
 
 @dataclass
@@ -43,7 +45,8 @@ class RefineResult:
     """Outcome of :func:`latitude_edge.refine.refine_pose`.
 
     ``c2w``: refined metric c2w (3, 4) float64 (a proper rigid pose; with
-    ``average_last_steps`` the mean of the last iterates, which ``history`` keeps). ``stop_reason``:
+    ``average_last_steps`` the mean of the last iterates, which ``history`` keeps; with
+    ``polish_iterations`` that pose polished). ``stop_reason``:
     :data:`STOP_MAX_STEPS`, :data:`STOP_POSE_CONVERGED` or :data:`STOP_LOSS_PLATEAU`. ``steps``: Adam steps taken.
     ``initial_residual`` / ``final_residual``: photometric MSE at the initial / refined pose on
     the same fixed random pixels at full bandwidth. ``wall_time_s``: seconds for the whole call.

@@ -8,8 +8,10 @@ Run from the repository root, one thread:
 METHODs: ``latitude`` (manifold + TDLF) and/or ``manifold`` (default both); FIRST: the list
 position of the first IMAGE for the seeds (default 0), so a later batch of images continues the
 seed sequence of an earlier one; PRESET: the refinement preset (default ``edge``; ``thorough``:
-edge stretched over 900 steps of 512 rays); ALPHA0: TDLF's first share of the bands (default 0.4;
-Table IV starts every alpha0 from the same pose).
+edge stretched over 900 steps of 512 rays; ``polished``: thorough, then a Levenberg-Marquardt
+polish); ALPHA0: TDLF's first share of the bands (default 0.4;
+Table IV starts every alpha0 from the same pose). Each row keeps the true and final metric
+DRB c2w (3, 4).
 """
 import json
 import sys
@@ -41,6 +43,7 @@ for i, image in enumerate(images, start=first):
         r = runner.run_one(spec)
         rows.append(dict(image=image, method=method, alpha0=spec.alpha0, seed=seed, initial_m=r.initial_translation_m,
                          initial_deg=r.initial_rotation_deg, final_m=r.final_translation_m,
-                         final_deg=r.final_rotation_deg, steps=r.steps, seconds=r.seconds))
+                         final_deg=r.final_rotation_deg, steps=r.steps, seconds=r.seconds,
+                         c2w_true=r.c2w_true, c2w_final=r.c2w_final))
         print(json.dumps(rows[-1]), flush=True)
 out_path.write_text(json.dumps({"map": map_dir, "preset": preset_name, "trials": rows}, indent=1))

@@ -1,0 +1,160 @@
+"""Levenberg-Marquardt polish of a refined pose (and appearance vector) on fixed pixels.
+
+Adam scales each coordinate on its own, so along a low-curvature combination of them (a camera
+looking down from 55-75 m barely sees a sideways shift paired with the turn that keeps the optical
+axis on the same ground point) it creeps: on the demo map the thorough preset's iterates stop
+0.2-0.4 m off along that line, short of where the map's error is least. Second-order steps on
+the photometric least-squares problem (eq. 5 over a fixed pixel set) solve that conditioning.
+
+Variables: a twist ``xi = (v, w)`` (``v`` metres, ``w`` radians, world DRB axes about the current
+camera centre, the left update of :class:`~latitude_edge.refine.parametrisation.TangentPose`),
+re-linearised at ``xi = 0`` after every accepted step, plus the appearance vector when it is
+optimised. Step: ``(J^T J + lambda diag(J^T J)) delta = -J^T r`` (Marquardt's scaling, so
+metres, radians and latent units need no weights); accepted when the MSE falls (lambda / 3),
+else retried with lambda x 4; the polish ends when no damping lowers the MSE or after the
+iteration budget.
+
+Jacobian: a pixel's colour depends only on its own ray (normalised origin ``o``, unit direction
+``d``) and the appearance vector, so three reverse passes (one per colour channel) of the
+*sum* of all pixels' colours, with the appearance expanded to one leaf per ray, give every
+pixel's full Jacobian w.r.t. ``(o, d, a)`` (forward-mode AD would need 6 passes and is not
+implemented for the ``cdist`` of the cell routing). Chained to the twist at ``xi = 0``:
+``do/dv = I / pose_scale_factor``, ``do/dw = 0``, ``dd/dw = -[d]_x``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..camera import PinholeCamera
+from ..nerf.renderer import MapRenderer, render_rays
+from .parametrisation import TangentPose
+
+#: Rays per Jacobian chunk: bounds the autograd graph kept for the three reverse passes.
+_CHUNK_RAYS = 1024
+_LAMBDA_START, _LAMBDA_MIN, _RETRIES = 1e-3, 1e-6, 8
+
+
+@dataclass
+class PolishResult:
+    """The polished metric c2w (3, 4) float64 and appearance vector (``None`` when not
+    optimised); ``losses``: the MSE on the polish pixels before the first and after every
+    accepted iteration; ``iterations``: normal equations solved; ``accepted``: steps taken."""
+
+    c2w: np.ndarray
+    appearance: torch.Tensor | None
+    losses: list[float] = field(default_factory=list)
+    iterations: int = 0
+    accepted: int = 0
+
+
+def polish_pose(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
+                observed: torch.Tensor, appearance: torch.Tensor, cells: list[int], iterations: int,
+                appearance_iterations: int = 0) -> PolishResult:
+    """Polish metric DRB ``c2w`` (3, 4) so that ``renderer``'s colours at pixels ``uv`` (N, 2)
+    (centres at +0.5) match ``observed`` (N, 3) in [0, 1], at full bandwidth through ``cells``.
+
+    ``appearance``: a 0-d embedding index (kept) or a float vector (appearance_dim,) (polished
+    too). The first ``appearance_iterations`` of the ``iterations`` move the vector alone, so
+    that a lighting error is not absorbed by the pose. The field must be frozen (no gradients to
+    its weights); the renderer's own samples per ray are used.
+    """
+    optimise_a = appearance.is_floating_point()
+    a = appearance.detach().clone() if optimise_a else appearance
+    c2w = np.asarray(c2w, np.float64)
+    mse = _mse(renderer, camera, c2w, uv, observed, a, cells)
+    out = PolishResult(c2w=c2w, appearance=a if optimise_a else None, losses=[mse])
+    lam = _LAMBDA_START
+    for it in range(iterations):
+        pose_moves = it >= appearance_iterations or not optimise_a
+        jtj, jtr = _normal_equations(renderer, camera, c2w, uv, observed, a, cells, optimise_a)
+        free = torch.ones(jtr.numel(), dtype=torch.bool)
+        free[:6] = pose_moves
+        out.iterations += 1
+        for _ in range(_RETRIES):
+            delta = _damped_step(jtj, jtr, free, lam)
+            c2w_new, a_new = _apply(c2w, a, delta, optimise_a)
+            mse_new = _mse(renderer, camera, c2w_new, uv, observed, a_new, cells)
+            if mse_new < mse:
+                c2w, a, mse, lam = c2w_new, a_new, mse_new, max(lam / 3, _LAMBDA_MIN)
+                out.accepted += 1
+                out.losses.append(mse)
+                break
+            lam *= 4
+        else:
+            if pose_moves:
+                break  # no damping lowers the error: converged on these pixels
+    out.c2w, out.appearance = c2w, (a if optimise_a else None)
+    return out
+
+
+def twist_jacobian(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
+                   appearance: torch.Tensor, cells: list[int],
+                   with_appearance: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """Colours ``rgb`` (N, 3) at metric ``c2w`` and their Jacobian (N, 3, P) float64 w.r.t.
+    ``(v, w[, a])`` at ``xi = 0`` (``v`` metres, ``w`` radians, world DRB axes about the camera
+    centre; ``a`` the appearance vector when ``with_appearance``: P = 6 + appearance_dim)."""
+    scale = renderer.normalisation.pose_scale_factor
+    origins, dirs = renderer.rays(camera, torch.as_tensor(c2w), uv)
+    n = origins.shape[0]
+    o = origins.detach().requires_grad_(True)
+    d = dirs.detach().requires_grad_(True)
+    leaves = [o, d]
+    a = appearance
+    if with_appearance:
+        a = appearance.detach().expand(n, appearance.numel()).clone().requires_grad_(True)
+        leaves.append(a)
+    rgb = render_rays(renderer.model, o, d, a, renderer.sampling, cells=cells, chunk=renderer.chunk).rgb
+    rows = []
+    for c in range(3):
+        grads = [g.double() for g in torch.autograd.grad(rgb[:, c].sum(), leaves, retain_graph=c < 2)]
+        # g_d^T (-[d]_x) = (d x g_d)^T
+        parts = [grads[0] / scale, torch.cross(d.detach().double(), grads[1], dim=1)] + grads[2:]
+        rows.append(torch.cat(parts, 1))
+    return rgb.detach(), torch.stack(rows, 1)
+
+
+def _normal_equations(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
+                      observed: torch.Tensor, a: torch.Tensor, cells: list[int],
+                      with_appearance: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """``J^T J`` (P, P) and ``J^T r`` (P,) float64 over all pixels, in chunks of rays."""
+    jtj, jtr = None, None
+    for k in range(0, uv.shape[0], _CHUNK_RAYS):
+        rgb, jac = twist_jacobian(renderer, camera, c2w, uv[k:k + _CHUNK_RAYS], a, cells, with_appearance)
+        j = jac.reshape(-1, jac.shape[-1])
+        r = (rgb - observed[k:k + _CHUNK_RAYS]).double().reshape(-1)
+        jtj = j.T @ j if jtj is None else jtj + j.T @ j
+        jtr = j.T @ r if jtr is None else jtr + j.T @ r
+    return jtj, jtr
+
+
+def _damped_step(jtj: torch.Tensor, jtr: torch.Tensor, free: torch.Tensor, lam: float) -> torch.Tensor:
+    """Marquardt step on the ``free`` variables (the others stay 0)."""
+    idx = torch.nonzero(free).flatten()
+    h = jtj[idx][:, idx]
+    h = h + lam * torch.diag(torch.diagonal(h).clamp_min(1e-12))
+    delta = torch.zeros_like(jtr)
+    delta[idx] = -torch.linalg.solve(h, jtr[idx])
+    return delta
+
+
+def _apply(c2w: np.ndarray, a: torch.Tensor, delta: torch.Tensor, optimise_a: bool) -> tuple[np.ndarray, torch.Tensor]:
+    pose = TangentPose(c2w, 1.0)
+    with torch.no_grad():
+        pose.xi.copy_(delta[:6])
+    a_new = (a.double() + delta[6:]).to(a.dtype) if optimise_a else a
+    return pose.c2w_final(), a_new
+
+
+def _mse(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor, observed: torch.Tensor,
+         a: torch.Tensor, cells: list[int]) -> float:
+    """Photometric MSE (eq. 5) over all ``uv`` at metric ``c2w``, full bandwidth, no gradients."""
+    sse = 0.0
+    with torch.no_grad():
+        for k in range(0, uv.shape[0], _CHUNK_RAYS):
+            rgb, _ = renderer.render_pixels(camera, torch.as_tensor(c2w), uv[k:k + _CHUNK_RAYS], a, cells=cells)
+            sse += float(torch.sum((rgb - observed[k:k + _CHUNK_RAYS]) ** 2))
+    return sse / (3 * uv.shape[0])
