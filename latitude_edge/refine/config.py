@@ -33,8 +33,9 @@ steps, and their mean over the last 90 was 0.02 m / 0.03 deg from it where the l
 ``polished`` is ``thorough`` followed by up to 16 Levenberg-Marquardt iterations (4 on the
 appearance alone) on 8192 fixed pixels (:mod:`latitude_edge.refine.polish`): the thorough
 preset's iterates stop 0.2-0.4 m off along a low-curvature shift-and-turn direction that Adam's
-per-coordinate steps crawl along; from its results on the demo map, the polish took 000000 from
-0.39 to 0.27 m and 000005 from 0.24 to 0.15 m. About 20 s per iteration on one thread here.
+per-coordinate steps crawl along. From 8 m + 8 deg on eight demo-map test images the mean error
+went from 0.23 m / 0.19 deg (thorough) to 0.19 m / 0.15 deg, at 600-850 s per refinement on one
+thread here (20-30 s per polish iteration).
 
 On the shared two-core development machine one edge step through a 4x128 cell took 0.12-0.35 s
 with one torch thread (load-dependent): 40-100 s per refinement.
