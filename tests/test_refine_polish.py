@@ -94,3 +94,14 @@ def test_polished_preset_is_thorough_with_a_polish():
     for key, value in (("polish_iterations", -1), ("polish_rays", 0), ("polish_appearance_iterations", -2)):
         with pytest.raises(ValueError, match=f"refine.{key}"):
             RefineConfig(**{key: value})
+
+
+def test_polish_at_the_optimum_stops_without_moving(scene):
+    """At the true pose and lighting no step lowers the error: one appearance-only and one joint
+    attempt, then the polish stops, leaving both unchanged."""
+    renderer, image = scene
+    uv, observed = _pixels(image, 300)
+    out = polish_pose(renderer, scene_camera(), gt_pose(), uv, observed, torch.tensor([0.0, 0.0]), [0],
+                      iterations=10, appearance_iterations=3)
+    assert (out.iterations, out.accepted) == (2, 0)
+    assert np.array_equal(out.c2w, gt_pose()) and torch.equal(out.appearance, torch.zeros(2))

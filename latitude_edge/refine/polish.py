@@ -68,12 +68,14 @@ def polish_pose(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, u
     mse = _mse(renderer, camera, c2w, uv, observed, a, cells)
     out = PolishResult(c2w=c2w, appearance=a if optimise_a else None, losses=[mse])
     lam = _LAMBDA_START
-    for it in range(iterations):
-        pose_moves = it >= appearance_iterations or not optimise_a
+    appearance_left = appearance_iterations if optimise_a else 0
+    for _ in range(iterations):
+        pose_moves = appearance_left == 0
         jtj, jtr = _normal_equations(renderer, camera, c2w, uv, observed, a, cells, optimise_a)
         free = torch.ones(jtr.numel(), dtype=torch.bool)
         free[:6] = pose_moves
         out.iterations += 1
+        accepted = False
         for _ in range(_RETRIES):
             delta = _damped_step(jtj, jtr, free, lam)
             c2w_new, a_new = _apply(c2w, a, delta, optimise_a)
@@ -82,11 +84,13 @@ def polish_pose(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, u
                 c2w, a, mse, lam = c2w_new, a_new, mse_new, max(lam / 3, _LAMBDA_MIN)
                 out.accepted += 1
                 out.losses.append(mse)
+                accepted = True
                 break
             lam *= 4
-        else:
-            if pose_moves:
-                break  # no damping lowers the error: converged on these pixels
+        if pose_moves and not accepted:
+            break  # no damping lowers the error: converged on these pixels
+        # an appearance-only step that no damping improves would be recomputed identically
+        appearance_left = appearance_left - 1 if accepted and appearance_left else 0
     out.c2w, out.appearance = c2w, (a if optimise_a else None)
     return out
 
