@@ -109,8 +109,8 @@ class RefineConfig:
     converged iterates wander about the minimum; 0: the last pose.
 
     Polish: with ``polish_iterations`` > 0 that pose (and an optimised appearance vector) is then
-    refined by Levenberg-Marquardt on ``polish_rays`` fixed random pixels at full bandwidth and
-    the map's samples (:mod:`latitude_edge.refine.polish`), the first
+    refined by Levenberg-Marquardt on ``polish_rays`` fixed random pixels at full bandwidth, with
+    the samples per ray the reported residuals use (:mod:`latitude_edge.refine.polish`), the first
     ``polish_appearance_iterations`` moving the appearance alone; it stops early once no damping
     lowers the error. The same for every method, so the ablation rows stay comparable.
 
