@@ -1,4 +1,5 @@
-"""Pose error metrics (proper ones, unlike upstream's sum of Euler differences, upstream.md §4.6)."""
+"""Pose error metrics (proper ones, unlike upstream's sum of Euler differences, upstream.md §4.6)
+and the photometric residual the refiner reports."""
 
 from __future__ import annotations
 
@@ -7,7 +8,9 @@ import math
 import numpy as np
 import torch
 
+from ..camera import PinholeCamera
 from ..geometry import geodesic_angle
+from ..nerf.renderer import MapRenderer
 
 
 def pose_errors(c2w: np.ndarray, c2w_ref: np.ndarray) -> tuple[float, float]:
@@ -20,3 +23,13 @@ def pose_errors(c2w: np.ndarray, c2w_ref: np.ndarray) -> tuple[float, float]:
     dt = float(np.linalg.norm(a[:3, 3] - b[:3, 3]))
     dr = float(geodesic_angle(torch.from_numpy(a[:3, :3]), torch.from_numpy(b[:3, :3])))
     return dt, math.degrees(dr)
+
+
+def photometric_mse(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
+                    observed: torch.Tensor, appearance: torch.Tensor, cells: list[int]) -> float:
+    """Photometric MSE (eq. 5: mean over pixels and RGB, colours in [0, 1]) of ``renderer`` at
+    metric DRB ``c2w`` (3, 4) against ``observed`` (N, 3) at pixels ``uv`` (N, 2), at full
+    bandwidth through ``cells``, without gradients."""
+    with torch.no_grad():
+        rgb, _ = renderer.render_pixels(camera, torch.as_tensor(c2w), uv, appearance, cells=cells)
+    return float(torch.mean((rgb - observed) ** 2))

@@ -25,6 +25,7 @@ from ..camera import PinholeCamera
 from ..nerf.renderer import MapRenderer
 from .appearance import Appearance, choose_appearance
 from .config import RefineConfig
+from .metrics import photometric_mse
 from .parametrisation import make_parametrisation, mean_pose
 from .pixel_sampling import PixelSampler
 from .polish import polish_pose
@@ -73,10 +74,7 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
         cells = renderer.cells_near(c2w0[:, 3], radius)
 
         def residual(c2w: np.ndarray, appearance: Appearance) -> float:
-            with torch.no_grad():
-                rgb, _ = precise.render_pixels(camera, torch.as_tensor(c2w), eval_uv,
-                                                appearance.tensor(), cells=cells)
-            return float(torch.mean((rgb - eval_rgb) ** 2))
+            return photometric_mse(precise, camera, c2w, eval_uv, eval_rgb, appearance.tensor(), cells)
 
         appearance = choose_appearance([model.cells[c] for c in cells], config.appearance,
                                        lambda a: residual(c2w0, a), index=config.appearance_index,

@@ -31,6 +31,7 @@ import torch
 
 from ..camera import PinholeCamera
 from ..nerf.renderer import MapRenderer, render_rays
+from .metrics import photometric_mse
 from .parametrisation import TangentPose
 
 #: Rays per Jacobian chunk: bounds the autograd graph kept for the three reverse passes.
@@ -42,13 +43,17 @@ _LAMBDA_START, _LAMBDA_MIN, _RETRIES = 1e-3, 1e-6, 8
 class PolishResult:
     """The polished metric c2w (3, 4) float64 and appearance vector (``None`` when not
     optimised); ``losses``: the MSE on the polish pixels before the first and after every
-    accepted iteration; ``iterations``: normal equations solved; ``accepted``: steps taken."""
+    accepted iteration; ``iterations``: normal equations solved."""
 
     c2w: np.ndarray
     appearance: torch.Tensor | None
     losses: list[float] = field(default_factory=list)
     iterations: int = 0
-    accepted: int = 0
+
+    @property
+    def accepted(self) -> int:
+        """Steps taken (each accepted step adds one loss)."""
+        return len(self.losses) - 1
 
 
 def polish_pose(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
@@ -65,8 +70,8 @@ def polish_pose(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, u
     optimise_a = appearance.is_floating_point()
     a = appearance.detach().clone() if optimise_a else appearance
     c2w = np.asarray(c2w, np.float64)
-    mse = _mse(renderer, camera, c2w, uv, observed, a, cells)
-    out = PolishResult(c2w=c2w, appearance=a if optimise_a else None, losses=[mse])
+    mse = photometric_mse(renderer, camera, c2w, uv, observed, a, cells)
+    losses, solved = [mse], 0
     lam = _LAMBDA_START
     appearance_left = appearance_iterations if optimise_a else 0
     for _ in range(iterations):
@@ -74,16 +79,15 @@ def polish_pose(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, u
         jtj, jtr = _normal_equations(renderer, camera, c2w, uv, observed, a, cells, optimise_a)
         free = torch.ones(jtr.numel(), dtype=torch.bool)
         free[:6] = pose_moves
-        out.iterations += 1
+        solved += 1
         accepted = False
         for _ in range(_RETRIES):
             delta = _damped_step(jtj, jtr, free, lam)
             c2w_new, a_new = _apply(c2w, a, delta, optimise_a)
-            mse_new = _mse(renderer, camera, c2w_new, uv, observed, a_new, cells)
+            mse_new = photometric_mse(renderer, camera, c2w_new, uv, observed, a_new, cells)
             if mse_new < mse:
                 c2w, a, mse, lam = c2w_new, a_new, mse_new, max(lam / 3, _LAMBDA_MIN)
-                out.accepted += 1
-                out.losses.append(mse)
+                losses.append(mse)
                 accepted = True
                 break
             lam *= 4
@@ -91,8 +95,7 @@ def polish_pose(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, u
             break  # no damping lowers the error: converged on these pixels
         # an appearance-only step that no damping improves would be recomputed identically
         appearance_left = appearance_left - 1 if accepted and appearance_left else 0
-    out.c2w, out.appearance = c2w, (a if optimise_a else None)
-    return out
+    return PolishResult(c2w=c2w, appearance=a if optimise_a else None, losses=losses, iterations=solved)
 
 
 def twist_jacobian(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
@@ -152,13 +155,3 @@ def _apply(c2w: np.ndarray, a: torch.Tensor, delta: torch.Tensor, optimise_a: bo
     a_new = (a.double() + delta[6:]).to(a.dtype) if optimise_a else a
     return pose.c2w_final(), a_new
 
-
-def _mse(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor, observed: torch.Tensor,
-         a: torch.Tensor, cells: list[int]) -> float:
-    """Photometric MSE (eq. 5) over all ``uv`` at metric ``c2w``, full bandwidth, no gradients."""
-    sse = 0.0
-    with torch.no_grad():
-        for k in range(0, uv.shape[0], _CHUNK_RAYS):
-            rgb, _ = renderer.render_pixels(camera, torch.as_tensor(c2w), uv[k:k + _CHUNK_RAYS], a, cells=cells)
-            sse += float(torch.sum((rgb - observed[k:k + _CHUNK_RAYS]) ** 2))
-    return sse / (3 * uv.shape[0])
