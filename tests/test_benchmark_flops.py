@@ -49,7 +49,8 @@ def _torch_flops(cell: MegaNeRFField, n: int, backward: bool, per_sample_appeara
     return counter.get_total_flops()
 
 
-@pytest.mark.parametrize("config", [TWO_LAYER, FieldConfig.edge(5)], ids=["two-layer", "edge"])
+@pytest.mark.parametrize("config", [TWO_LAYER, FieldConfig.edge(5), FieldConfig.edge_grid(5, (0, 0, 0), (1, 1, 1))],
+                         ids=["two-layer", "edge", "edge-grid"])
 def test_per_sample_count_equals_torch_flop_counter(config):
     torch.manual_seed(0)
     cell = MegaNeRFField(config).requires_grad_(False)

@@ -19,9 +19,9 @@ from latitude_export.pack import pack_checkpoint
 TILES = {"n-1_e-1": 1, "n-1_e1": 3, "n1_e-1": 0, "n1_e1": 2}
 
 
-@pytest.fixture
-def pack(tmp_path):
-    make_checkpoint(tmp_path / "ckpt")
+@pytest.fixture(params=[False, True], ids=["mlp", "hash-grid"])
+def pack(tmp_path, request):
+    make_checkpoint(tmp_path / "ckpt", grid=request.param)
     manifest = pack_checkpoint(tmp_path / "ckpt", tmp_path / "pack", TILE_SIZE_M, progress=False)
     assert manifest.tile_cells == {t: [c] for t, c in TILES.items()}
     return tmp_path / "pack"

@@ -31,9 +31,10 @@ from latitude_export.nerf_training.trainer import (SectionTimer, TrainSettings, 
 
 
 @pytest.mark.slow
-def test_train_nerf_small_survey_improves_val_psnr(small_survey, tmp_path):
+@pytest.mark.parametrize("profile, rise_db", [("edge", 2.5), ("edge-grid", 2.0)])  # the grid's 3 x 64 trunk starts slower
+def test_train_nerf_small_survey_improves_val_psnr(small_survey, tmp_path, profile, rise_db):
     out = tmp_path / "map"
-    rc = export_main(["train-nerf", "--data", str(small_survey), "--grid", "2", "1", "--profile", "edge",
+    rc = export_main(["train-nerf", "--data", str(small_survey), "--grid", "2", "1", "--profile", profile,
                       "--out", str(out), "--iterations", "300", "--batch-rays", "512", "--samples", "16", "16",
                       "--lr", "5e-3", "--depth-guided", "8", "8", "--precision", "auto", "--threads", "1", "--assign-samples", "32",
                       "--eval-every", "100", "--checkpoint-every", "150", "--pixels-per-image", "4000"])
@@ -42,7 +43,7 @@ def test_train_nerf_small_survey_improves_val_psnr(small_survey, tmp_path):
     for cell, rec in report["training"]["cells"].items():
         curve = [p for _, p in rec["val_psnr"] if p is not None]
         assert len(curve) >= 2, f"cell {cell} has no held-out curve"
-        assert curve[-1] > curve[0] + 2.5, f"cell {cell}: held-out PSNR {curve[0]:.2f} -> {curve[-1]:.2f} dB"
+        assert curve[-1] > curve[0] + rise_db, f"cell {cell}: held-out PSNR {curve[0]:.2f} -> {curve[-1]:.2f} dB"
     assert report["val"]["views"] > 0
     assert report["val"]["psnr_mean_db"] > 12.0
     for name in ("model.json", "report.md", "val_views.png", "curves.png"):

@@ -7,6 +7,7 @@ Every ``from_dict`` raises ``ValueError`` naming the missing or malformed key.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import MISSING, asdict, dataclass, fields
 from typing import Any
 
@@ -35,6 +36,11 @@ class FieldConfig:
     ``skip_layers``; ``colour_dim`` wide colour layer; ``appearance_dim``-d embedding table with
     ``appearance_count`` rows (train + val images); ``xyz_dim`` 3 (foreground) or 4 (background,
     ``[p_sphere, 1/r]``). ``shifted_softplus``: sigma = softplus(x - 1), else ReLU.
+
+    ``grid_levels`` > 0 (this code only, not upstream) appends a :class:`~.hash_grid.HashGrid`
+    encoding of ``grid_levels`` x 2 features to the xyz encoding wherever the trunk reads
+    it: ``2^grid_log2_table`` rows per level, resolutions ``grid_base_resolution`` ..
+    ``grid_finest_resolution`` over the box ``grid_min`` .. ``grid_max`` (normalised DRB).
     """
 
     xyz_bands: int = 12
@@ -47,9 +53,16 @@ class FieldConfig:
     appearance_count: int = 1
     xyz_dim: int = 3
     shifted_softplus: bool = True
+    grid_levels: int = 0
+    grid_log2_table: int = 15
+    grid_base_resolution: int = 16
+    grid_finest_resolution: int = 1024
+    grid_min: tuple[float, float, float] = (-1.0, -1.0, -1.0)
+    grid_max: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
-        for name in ("xyz_bands", "dir_bands", "layers", "layer_dim", "colour_dim", "appearance_dim", "appearance_count", "xyz_dim"):
+        for name in ("xyz_bands", "dir_bands", "layers", "layer_dim", "colour_dim", "appearance_dim", "appearance_count", "xyz_dim",
+                     "grid_levels", "grid_log2_table", "grid_base_resolution", "grid_finest_resolution"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"field.{name}: expected a non-negative integer, got {v!r}")
@@ -57,6 +70,22 @@ class FieldConfig:
             raise ValueError("field.layers and field.layer_dim must be at least 1")
         if any(not 0 < s < self.layers for s in self.skip_layers):
             raise ValueError(f"field.skip_layers: expected indices in 1..{self.layers - 1}, got {self.skip_layers}")
+        if self.grid_levels > 0:
+            self._check_grid()
+
+    def _check_grid(self) -> None:
+        if self.xyz_dim != 3:
+            raise ValueError(f"field.grid_levels: a hash grid encodes 3-d positions, got xyz_dim {self.xyz_dim}")
+        if not 1 <= self.grid_log2_table <= 24:
+            raise ValueError(f"field.grid_log2_table: expected 1..24, got {self.grid_log2_table}")
+        if not 1 <= self.grid_base_resolution <= self.grid_finest_resolution:
+            raise ValueError(f"field.grid_base_resolution: expected 1 <= base <= grid_finest_resolution, "
+                             f"got {self.grid_base_resolution}, {self.grid_finest_resolution}")
+        lo, hi = (np.asarray(v, dtype=np.float64) for v in (self.grid_min, self.grid_max))
+        if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+            raise ValueError(f"field.grid_min / grid_max: expected finite 3-vectors with min < max, got {self.grid_min}, {self.grid_max}")
+        object.__setattr__(self, "grid_min", tuple(float(v) for v in lo))
+        object.__setattr__(self, "grid_max", tuple(float(v) for v in hi))
 
     @classmethod
     def paper(cls, appearance_count: int) -> "FieldConfig":
@@ -71,10 +100,32 @@ class FieldConfig:
         return cls(xyz_bands=12, dir_bands=4, layers=4, layer_dim=128, skip_layers=(2,), colour_dim=64,
                    appearance_dim=16, appearance_count=appearance_count)
 
+    @classmethod
+    def edge_grid(cls, appearance_count: int, box_min: tuple[float, float, float],
+                  box_max: tuple[float, float, float]) -> "FieldConfig":
+        """A 16-level hash grid over a cell's box (normalised DRB) beside the edge profile's
+        encodings, with a 3 x 64 trunk (a 4 x 128 one steps 2.3x slower for little more per
+        step). On the seed-0 survey it trains in half the edge recipe's time and ends 0.4 dB
+        below it (docs/results/demo-map/hash-grid); the demo map keeps the edge profile."""
+        # 2^15 rows x 2 features x 16 levels is 4 MiB of float32 per cell: four cells stay within
+        # the demo pack's 20 MB. 1024 over a ~190 m cell box puts the finest vertices ~0.2 m apart.
+        return cls.edge(appearance_count).replace(layers=3, layer_dim=64, skip_layers=(), colour_dim=64,
+                                                  grid_levels=16, grid_log2_table=15, grid_base_resolution=16,
+                                                  grid_finest_resolution=1024, grid_min=tuple(box_min),
+                                                  grid_max=tuple(box_max))
+
+    def replace(self, **changes: Any) -> "FieldConfig":
+        """A copy with ``changes`` (validated)."""
+        return dataclasses.replace(self, **changes)
+
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form."""
+        """JSON-ready form; without a grid (``grid_levels`` 0) the ``grid_*`` keys are left out,
+        so packs of grid-less maps read as before."""
         d = asdict(self)
         d["skip_layers"] = list(self.skip_layers)
+        if self.grid_levels == 0:
+            return {k: v for k, v in d.items() if not k.startswith("grid_")}
+        d["grid_min"], d["grid_max"] = list(self.grid_min), list(self.grid_max)
         return d
 
     @classmethod

@@ -4,7 +4,8 @@ Parameter names and shapes equal upstream's state dict (without LATITUDE's ``pro
 scalars), so upstream cell weights load one to one with ``load_state_dict``:
 ``xyz_encodings.{i}.0`` (Sequential(Linear, ReLU)), ``embedding_a``, ``xyz_encoding_final``,
 ``dir_a_encoding.0``, ``sigma``, ``rgb``. Inputs are normalised DRB positions and unit world
-directions.
+directions. A config with ``grid_levels`` > 0 (not upstream) adds ``grid.table``: the hash-grid
+features are appended to the xyz encoding wherever the trunk reads it.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from torch.nn import functional as F
 
 from .config import FieldConfig
 from .encoding import encoded_dim, positional_encoding
+from .hash_grid import HashGrid
 
 
 class MegaNeRFField(nn.Module):
@@ -27,7 +29,10 @@ class MegaNeRFField(nn.Module):
         super().__init__()
         self.config = config
         c = config
-        self.xyz_pe_dim = encoded_dim(c.xyz_dim, c.xyz_bands)
+        self.grid = (HashGrid(c.grid_levels, c.grid_log2_table, c.grid_base_resolution,
+                              c.grid_finest_resolution, c.grid_min, c.grid_max) if c.grid_levels > 0 else None)
+        # Width of the xyz encoding the trunk reads: positional encoding, then the grid's features.
+        self.xyz_pe_dim = encoded_dim(c.xyz_dim, c.xyz_bands) + (self.grid.output_dim if self.grid is not None else 0)
         self.dir_pe_dim = encoded_dim(3, c.dir_bands)
         self.xyz_encodings = nn.ModuleList(
             nn.Sequential(nn.Linear(self._layer_in(i), c.layer_dim), nn.ReLU(True)) for i in range(c.layers)
@@ -50,6 +55,8 @@ class MegaNeRFField(nn.Module):
         if xyz.ndim != 2 or xyz.shape[1] != self.config.xyz_dim:
             raise ValueError(f"field: expected xyz of shape (N, {self.config.xyz_dim}), got {tuple(xyz.shape)}")
         pe = positional_encoding(xyz, self.config.xyz_bands, xyz_band_weights)
+        if self.grid is not None:
+            pe = torch.cat([pe, self.grid(xyz, xyz_band_weights).to(pe.dtype)], 1)
         h = pe
         for i, (linear, relu) in enumerate(self.xyz_encodings):
             if i in self.config.skip_layers:  # Linear(cat([pe, h])) as two GEMMs, without the copy

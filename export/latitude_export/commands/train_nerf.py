@@ -20,7 +20,7 @@ from latitude_edge.nerf.precision import AUTO, PRECISIONS, require_native
 from latitude_edge.nerf.renderer import MapRenderer
 
 from ..nerf_training.evaluation import evaluate_views
-from ..nerf_training.grid import grid_layout
+from ..nerf_training.grid import cell_boxes, grid_layout
 from ..nerf_training.init_map import appearance_rows, check_map_fits, load_init_map
 from ..nerf_training.report import write_report
 from ..nerf_training.trainer import TrainSettings, train_cells
@@ -28,7 +28,7 @@ from ..nerf_training.trainer import TrainSettings, train_cells
 HELP = "Train Mega-NeRF cells on a dataset in the upstream layout (resumable; writes a report)."
 
 #: Samples per ray (coarse, fine) of each profile; the paper's are upstream's defaults.
-PROFILE_SAMPLES = {"paper": (256, 512), "edge": (64, 64)}
+PROFILE_SAMPLES = {"paper": (256, 512), "edge": (64, 64), "edge-grid": (64, 64)}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -38,7 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="start from this map's weights (a map checkpoint or a tile pack built on the same dataset) and keep "
                         "its layout, fields and sampling (e.g. a fine-tune with --band-truncation); excludes --grid, "
                         "--profile, --samples, --altitude-range and --boundary-margin")
-    p.add_argument("--profile", choices=sorted(PROFILE_SAMPLES), default=None, help="architecture and sampling profile (default: edge)")
+    p.add_argument("--profile", choices=sorted(PROFILE_SAMPLES), default=None, help="architecture and sampling profile (default: edge; edge-grid adds a hash grid per cell, not upstream)")
     p.add_argument("--out", type=Path, required=True, help="output map checkpoint directory (resumes if it holds a run)")
     p.add_argument("--iterations", type=int, default=TrainSettings.iterations, help="training steps per cell")
     p.add_argument("--batch-rays", type=int, default=TrainSettings.batch_rays, help="rays per step")
@@ -153,6 +153,10 @@ def _describe(args: argparse.Namespace, dataset) -> MapDescription:
     positions = np.stack([r.c2w_normalised[:, 3] for r in dataset.records])
     layout = grid_layout(positions, tuple(args.grid), 1.15 if args.boundary_margin is None else args.boundary_margin)
     names = appearance_rows(dataset)
-    profile = FieldConfig.paper if profile_name == "paper" else FieldConfig.edge
-    field = profile(dataset.appearance_count)
-    return MapDescription(norm, dataset.geo_reference, sampling, layout, [field] * layout.cell_count, names)
+    if profile_name == "edge-grid":  # each cell's hash grid covers its own box
+        fields = [FieldConfig.edge_grid(dataset.appearance_count, lo, hi)
+                  for lo, hi in cell_boxes(positions, tuple(args.grid), sampling.altitude_range)]
+    else:
+        profile = FieldConfig.paper if profile_name == "paper" else FieldConfig.edge
+        fields = [profile(dataset.appearance_count)] * layout.cell_count
+    return MapDescription(norm, dataset.geo_reference, sampling, layout, fields, names)

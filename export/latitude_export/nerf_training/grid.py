@@ -22,3 +22,22 @@ def grid_layout(camera_positions: np.ndarray, grid: tuple[int, int], boundary_ma
     centroids = [(0.0, lo[1] + (i + 0.5) * span[1] / g0, lo[2] + (j + 0.5) * span[2] / g1)
                  for i in range(g0) for j in range(g1)]
     return CellLayout(np.asarray(centroids, np.float32), (g0, g1), boundary_margin, cluster_2d)
+
+
+def cell_boxes(camera_positions: np.ndarray, grid: tuple[int, int], altitude_range: tuple[float, float],
+               pad: float = 0.2) -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
+    """Per cell of :func:`grid_layout`'s grid, the box ``(min, max)`` (normalised DRB) its hash
+    grid covers: the altitude slab ``[top, ground]`` down, and horizontally the cell's share of
+    the cameras' spread widened by ``pad`` of a cell's width on each side (the boundary blending
+    and the ground seen past the outermost cameras); row-major like the centroids."""
+    g0, g1 = (int(g) for g in grid)
+    lo = camera_positions.min(0)
+    width = (camera_positions.max(0) - lo) / np.array([1.0, g0, g1])
+    boxes = []
+    for i in range(g0):
+        for j in range(g1):
+            a = lo[1] + np.array([i - pad, i + 1 + pad]) * width[1]
+            b = lo[2] + np.array([j - pad, j + 1 + pad]) * width[2]
+            boxes.append(((float(altitude_range[0]), float(a[0]), float(b[0])),
+                          (float(altitude_range[1]), float(a[1]), float(b[1]))))
+    return boxes
