@@ -13,8 +13,8 @@ countings of the same architecture (:class:`~latitude_edge.nerf.config.FieldConf
 
 Positional encodings, activations, routing and compositing are elementwise and not counted
 (a few percent); so are a hash grid's lookups (``grid_levels`` x 8 gathers per sample), whose
-features only widen the trunk's input here. A refinement step evaluates ``rays x (coarse + fine)`` samples forward and
-back: the field is frozen in :func:`~latitude_edge.refine.refine_pose`, so backward computes
+features only widen the trunk's input here. A refinement step evaluates ``rays x (coarse +
+fine)`` samples forward and back: the field is frozen in :func:`~latitude_edge.refine.refine_pose`, so backward computes
 input gradients only, about 1x the forward (:data:`PASSES_FROZEN` = 2 passes in all); autograd
 with weight gradients (upstream's pose optimisation, which never freezes the NeRF) is about 2x
 (:data:`PASSES_AUTOGRAD` = 3). Each pose also renders ``eval_rays`` forward only before and
@@ -35,8 +35,7 @@ from torch import nn
 
 from ..nerf.config import FieldConfig, SamplingConfig
 from ..nerf.encoding import encoded_dim
-from ..nerf.field import MegaNeRFField
-from ..nerf.hash_grid import FEATURES as GRID_FEATURES
+from ..nerf.field import MegaNeRFField, xyz_encoding_dim
 from ..refine import RefineConfig
 from ..tracking.flops import flops_per_frame
 from ..tracking.keyframe import Keyframe
@@ -53,7 +52,7 @@ def field_macs_per_sample(config: FieldConfig, as_upstream: bool = False, shared
     vector, as refinement and keyframes use) is folded into a bias; per-sample vectors are not.
     """
     c = config
-    xyz_pe, dir_pe = encoded_dim(c.xyz_dim, c.xyz_bands) + GRID_FEATURES * c.grid_levels, encoded_dim(3, c.dir_bands)
+    xyz_pe, dir_pe = xyz_encoding_dim(c), encoded_dim(3, c.dir_bands)
     trunk = sum((xyz_pe if i == 0 else c.layer_dim + (xyz_pe if i in c.skip_layers else 0)) * c.layer_dim
                 for i in range(c.layers))
     sigma, rgb = c.layer_dim, c.colour_dim * 3

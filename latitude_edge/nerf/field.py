@@ -16,7 +16,13 @@ from torch.nn import functional as F
 
 from .config import FieldConfig
 from .encoding import encoded_dim, positional_encoding
+from .hash_grid import FEATURES as GRID_FEATURES
 from .hash_grid import HashGrid
+
+
+def xyz_encoding_dim(config: FieldConfig) -> int:
+    """Width of the xyz encoding the trunk reads: the positional encoding, then the grid's features."""
+    return encoded_dim(config.xyz_dim, config.xyz_bands) + GRID_FEATURES * config.grid_levels
 
 
 class MegaNeRFField(nn.Module):
@@ -31,8 +37,7 @@ class MegaNeRFField(nn.Module):
         c = config
         self.grid = (HashGrid(c.grid_levels, c.grid_log2_table, c.grid_base_resolution,
                               c.grid_finest_resolution, c.grid_min, c.grid_max) if c.grid_levels > 0 else None)
-        # Width of the xyz encoding the trunk reads: positional encoding, then the grid's features.
-        self.xyz_pe_dim = encoded_dim(c.xyz_dim, c.xyz_bands) + (self.grid.output_dim if self.grid is not None else 0)
+        self.xyz_pe_dim = xyz_encoding_dim(c)
         self.dir_pe_dim = encoded_dim(3, c.dir_bands)
         self.xyz_encodings = nn.ModuleList(
             nn.Sequential(nn.Linear(self._layer_in(i), c.layer_dim), nn.ReLU(True)) for i in range(c.layers)
