@@ -1,10 +1,21 @@
-"""Cell centroids as upstream ``create_cluster_masks.py`` places them (upstream.md §1.2)."""
+"""Cell centroids as upstream ``create_cluster_masks.py`` places them (upstream.md §1.2), and the
+box each cell's hash grid covers."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from latitude_edge.nerf.config import CellLayout
+
+
+def _grid_cells(camera_positions: np.ndarray, grid: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """``(lo, width, G0, G1)``: the cameras' minimum corner (3,) and one grid cell's extent (3,)
+    along the two horizontal axes (index 1 over G0 cells, index 2 over G1; index 0 is the spread)."""
+    g0, g1 = (int(g) for g in grid)
+    if g0 < 1 or g1 < 1:
+        raise ValueError(f"grid: expected two positive integers, got {grid}")
+    lo = camera_positions.min(0)
+    return lo, (camera_positions.max(0) - lo) / np.array([1.0, g0, g1]), g0, g1
 
 
 def grid_layout(camera_positions: np.ndarray, grid: tuple[int, int], boundary_margin: float = 1.15,
@@ -14,12 +25,8 @@ def grid_layout(camera_positions: np.ndarray, grid: tuple[int, int], boundary_ma
     centroid[i, j] = (0, min_y + (i + 1/2) range_y / G0, min_z + (j + 1/2) range_z / G1),
     row-major (i outer); the down coordinate is 0 as upstream, even without ``cluster_2d``.
     """
-    g0, g1 = (int(g) for g in grid)
-    if g0 < 1 or g1 < 1:
-        raise ValueError(f"grid: expected two positive integers, got {grid}")
-    lo = camera_positions.min(0)
-    span = camera_positions.max(0) - lo
-    centroids = [(0.0, lo[1] + (i + 0.5) * span[1] / g0, lo[2] + (j + 0.5) * span[2] / g1)
+    lo, width, g0, g1 = _grid_cells(camera_positions, grid)
+    centroids = [(0.0, lo[1] + (i + 0.5) * width[1], lo[2] + (j + 0.5) * width[2])
                  for i in range(g0) for j in range(g1)]
     return CellLayout(np.asarray(centroids, np.float32), (g0, g1), boundary_margin, cluster_2d)
 
@@ -30,9 +37,7 @@ def cell_boxes(camera_positions: np.ndarray, grid: tuple[int, int], altitude_ran
     grid covers: the altitude slab ``[top, ground]`` down, and horizontally the cell's share of
     the cameras' spread widened by ``pad`` of a cell's width on each side (the boundary blending
     and the ground seen past the outermost cameras); row-major like the centroids."""
-    g0, g1 = (int(g) for g in grid)
-    lo = camera_positions.min(0)
-    width = (camera_positions.max(0) - lo) / np.array([1.0, g0, g1])
+    lo, width, g0, g1 = _grid_cells(camera_positions, grid)
     boxes = []
     for i in range(g0):
         for j in range(g1):
