@@ -5,11 +5,12 @@
 With a dataset alone it prints the low-pass bound (val right halves against themselves, area
 down-sampled by k and bilinearly up-sampled: the PSNR a map would score if it reproduced every
 view exactly at 1/k of the resolution). With a grid checkpoint (`train-nerf --profile edge-grid`)
-it also prints how many of cell 0's hash-table rows each level uses and, on fixed random rays (seed 5) of the val right halves and of every twelfth
-training image: PSNR under the eval sampler at two sample counts and under the training
-sampler around the true depth; how thick the rendered surface is (the standard deviation of
-the normalised compositing weights along the ray, metres); PSNR with the finest hash levels
-zeroed; and training view 000012's error by image detail, with the picture in error_000012.png.
+it also prints, on fixed random rays of the val right halves and of every twelfth training
+image: PSNR under the eval sampler at two sample counts and under the training sampler around
+the true depth, and how thick the rendered surface is (the standard deviation of the normalised
+compositing weights along the ray, metres). Then how many of cell 0's hash-table rows each level
+uses, PSNR with the finest hash levels zeroed, and training view 000012's error by image detail
+(the picture: error_000012.png).
 """
 
 from __future__ import annotations
@@ -75,13 +76,18 @@ def error_by_detail(description: MapDescription, model: MegaNeRF, dataset: Datas
     cv2.imwrite(str(png), cv2.cvtColor((strip * 255).round().astype(np.uint8), cv2.COLOR_RGB2BGR))
 
 
-def checkpoint_measures(description: MapDescription, model: MegaNeRF, dataset: Dataset) -> None:
-    """Sampler check, surface thickness and level ablation on fixed random rays."""
+def ray_tables(dataset: Dataset) -> dict[str, RayTable]:
+    """Fixed random rays (seed 5, 300 per image): the val right halves and every twelfth training image."""
     rng = np.random.default_rng(5)
     val = list(dataset.split("val"))
     train = list(dataset.split("train"))[::12]
-    tables = {"val right halves": build_ray_table(dataset, val, ["right"] * len(val), 300, rng),
-              "train images": build_ray_table(dataset, train, ["all"] * len(train), 300, rng)}
+    return {"val right halves": build_ray_table(dataset, val, ["right"] * len(val), 300, rng),
+            "train images": build_ray_table(dataset, train, ["all"] * len(train), 300, rng)}
+
+
+def sampler_check(description: MapDescription, model: MegaNeRF, tables: dict[str, RayTable]) -> None:
+    """PSNR and surface thickness under the eval sampler at two sample counts, and PSNR under the
+    training sampler (8 uniform + 8 samples around the true depth, sigma 1 m)."""
     scale = description.normalisation.pose_scale_factor
     generator = torch.Generator().manual_seed(0)
     for name, rays in tables.items():
@@ -92,21 +98,25 @@ def checkpoint_measures(description: MapDescription, model: MegaNeRF, dataset: D
             rgb, _ = render_depth_guided(model, rays.origins, rays.dirs, rays.appearance, rays.depth_m / scale,
                                          description.sampling, 8, 8, 1.0 / scale, generator)
         print(f"{name}: training sampler 8+8 around the true depth: {psnr(float(torch.mean((rgb - rays.rgb) ** 2))):.2f} dB")
+
+
+def level_ablation(description: MapDescription, model: MegaNeRF, tables: dict[str, RayTable]) -> None:
+    """Cell 0's hash-table use per level, then PSNR with the finest levels' rows zeroed in every
+    cell (the tables are restored afterwards)."""
     grid = model.cells[0].grid
     rows = grid.table.detach().view(grid.levels, grid.rows_per_level, -1)
     for level, resolution in enumerate(grid.resolutions):
         used = float((rows[level].abs().sum(1) > 1e-3).float().mean())
         print(f"cell 0 hash level {level} (resolution {resolution}): {used:.0%} of rows in use, rms {float(rows[level].pow(2).mean().sqrt()):.3f}")
-    tables_saved = [cell.grid.table.detach().clone() for cell in model.cells]
-    for keep in range(model.cells[0].grid.levels, 4, -2):
-        for cell, saved in zip(model.cells, tables_saved):
-            table = saved.clone()
-            table[keep * cell.grid.rows_per_level:] = 0
+    saved = [cell.grid.table.detach().clone() for cell in model.cells]
+    for keep in range(grid.levels, 4, -2):
+        for cell, table in zip(model.cells, saved):
             cell.grid.table.data.copy_(table)
+            cell.grid.table.data[keep * cell.grid.rows_per_level:] = 0
         scores = ", ".join(f"{name} {_score(model, rays, description, 64, 64)[0]:.2f} dB" for name, rays in tables.items())
-        print(f"hash levels kept {keep} (finest resolution {model.cells[0].grid.resolutions[keep - 1]}): {scores}")
-    for cell, saved in zip(model.cells, tables_saved):
-        cell.grid.table.data.copy_(saved)
+        print(f"hash levels kept {keep} (finest resolution {grid.resolutions[keep - 1]}): {scores}")
+    for cell, table in zip(model.cells, saved):
+        cell.grid.table.data.copy_(table)
 
 
 if __name__ == "__main__":
@@ -115,5 +125,7 @@ if __name__ == "__main__":
     lowpass_bound(data)
     if len(sys.argv) > 2:
         desc, mega = load_map_checkpoint(Path(sys.argv[2]))
-        checkpoint_measures(desc, mega.eval(), data)
+        rays = ray_tables(data)
+        sampler_check(desc, mega.eval(), rays)
+        level_ablation(desc, mega, rays)
         error_by_detail(desc, mega, data, "000012", Path(__file__).with_name("error_000012.png"))
