@@ -14,8 +14,9 @@ countings of the same architecture (:class:`~latitude_edge.nerf.config.FieldConf
 Positional encodings, activations, routing and compositing are elementwise and not counted
 (a few percent); so are a hash grid's lookups (``grid_levels`` x 8 gathers per sample), whose
 features only widen the trunk's input here. A refinement step evaluates ``rays x (coarse +
-fine)`` samples forward and back: the field is frozen in :func:`~latitude_edge.refine.refine_pose`, so backward computes
-input gradients only, about 1x the forward (:data:`PASSES_FROZEN` = 2 passes in all); autograd
+fine)`` samples forward and back: the field is frozen in
+:func:`~latitude_edge.refine.refine_pose`, so backward computes input gradients only, about 1x
+the forward (:data:`PASSES_FROZEN` = 2 passes in all); autograd
 with weight gradients (upstream's pose optimisation, which never freezes the NeRF) is about 2x
 (:data:`PASSES_AUTOGRAD` = 3). Each pose also renders ``eval_rays`` forward only before and
 after (residuals), plus the appearance candidates in ``best`` mode.

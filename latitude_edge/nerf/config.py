@@ -108,7 +108,8 @@ class FieldConfig:
         step). On the seed-0 survey it trains in half the edge recipe's time and ends 0.4 dB
         below it (docs/results/demo-map/hash-grid); the demo map keeps the edge profile."""
         # 2^15 rows x 2 features x 16 levels is 4 MiB of float32 per cell: four cells stay within
-        # the demo pack's 20 MB. 1024 over a ~190 m cell box puts the finest vertices ~0.2 m apart.
+        # the demo pack's 20 MB. 1024 over the seed-0 survey's 225 m cell boxes puts the finest vertices
+        # 0.22 m apart.
         return cls.edge(appearance_count).replace(layers=3, layer_dim=64, skip_layers=(), colour_dim=64,
                                                   grid_levels=16, grid_log2_table=15, grid_base_resolution=16,
                                                   grid_finest_resolution=1024, grid_min=tuple(box_min),
