@@ -30,9 +30,9 @@ import time
 from pathlib import Path
 
 import cv2
-from matplotlib.figure import Figure
 import numpy as np
 import torch
+from matplotlib.figure import Figure
 
 from export.latitude_export import survey
 from export.latitude_export.regressor.augmentation import camera_at_size
