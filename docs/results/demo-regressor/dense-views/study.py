@@ -29,7 +29,6 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from matplotlib.figure import Figure
@@ -42,6 +41,7 @@ from export.latitude_export.regressor.network import PoseRegressor, RegressorCon
 from export.latitude_export.regressor.pose_images import PoseImages, pose_images, to_uint8
 from export.latitude_export.regressor.train import TrainConfig, evaluate, load_pose_images, mean_pose, train_regressor
 from latitude_edge.dataset.reader import load_dataset
+from latitude_edge.prior import prepare_image
 from latitude_edge.sim.city import City
 from latitude_edge.sim.city_renderer import render_rgbd
 from latitude_edge.sim.lighting import Lighting
@@ -80,11 +80,9 @@ def render(count: int, out: Path) -> None:
 
 
 def _views(path: str) -> PoseImages:
-    """The rendered views, area-resized to the input size (as ``prepare_image`` resizes photos)."""
+    """The rendered views at the input size, through the onboard preprocessing of photos."""
     z = np.load(path)
-    images = z["images"]
-    if images.shape[1:3] != (HEIGHT, WIDTH):
-        images = np.stack([cv2.resize(a, (WIDTH, HEIGHT), interpolation=cv2.INTER_AREA) for a in images])
+    images = np.stack([to_uint8(prepare_image(a, HEIGHT, WIDTH)) for a in z["images"]])
     return pose_images(images, z["c2w"])
 
 
@@ -140,8 +138,8 @@ def plot(out: Path, views: str, logs: list[Path]) -> None:
         loss_ax.plot(epochs, [float(r[3]) for r in rows], label=log.stem.removeprefix("log-"))
         checked = [(e, float(r[r.index("val") + 1])) for e, r in zip(epochs, rows) if "val" in r]  # val every k epochs
         val_ax.plot(*zip(*checked), label=log.stem.removeprefix("log-"))
-    loss_ax.set(xlabel="epoch (10 300 images)", ylabel="training loss (m + gamma x chord)", title="training loss")
-    val_ax.set(xlabel="epoch (10 300 images)", ylabel="val median position error (m)", title="survey val (24 images)")
+    loss_ax.set(xlabel="epoch", ylabel="training loss (m + gamma x chord)", title="training loss")
+    val_ax.set(xlabel="epoch", ylabel="val median position error (m)", title="survey val (24 images)")
     for ax in (loss_ax, val_ax):
         ax.grid(alpha=0.3)
         ax.legend()
