@@ -36,38 +36,46 @@ def level_resolutions(levels: int, base: int, finest: int) -> list[int]:
 
 
 def _combine(per_axis: torch.Tensor, op) -> torch.Tensor:
-    """(N, L, 8) from (N, L, 3, 2): ``op`` of one entry per axis for each of the voxel's eight
-    vertices, vertex ``i`` taking entry ``(i >> 2) & 1`` on axis 0, ``(i >> 1) & 1`` on 1, ``i & 1`` on 2."""
-    a, b, c = per_axis[:, :, 0], per_axis[:, :, 1], per_axis[:, :, 2]
-    return op(op(a[..., :, None, None], b[..., None, :, None]), c[..., None, None, :]).reshape(*per_axis.shape[:2], 8)
+    """(8, L, N) from (3, 2, L, N): ``op`` of one entry per axis for each of the voxel's eight
+    vertices, vertex ``i`` taking entry ``(i >> 2) & 1`` on axis 0, ``(i >> 1) & 1`` on 1, ``i & 1`` on 2.
+
+    Points are the innermost, contiguous dimension, so every broadcast runs over long rows.
+    """
+    a, b, c = per_axis[0], per_axis[1], per_axis[2]
+    return op(op(a[:, None, None], b[None, :, None]), c[None, None, :]).reshape(8, *per_axis.shape[2:])
 
 
 class _TrilinearGather(torch.autograd.Function):
-    """``out[n, l] = sum_c w[n, l, c] table[idx[n, l, c]]``: (N, L, 2) from (R, 2), (N, L, 8), (N, L, 8).
+    """``out[f, l, n] = sum_c w[c, l, n] table[idx[c, l, n], f]``: (2, L, N) from (R, 2), (8, L, N), (8, L, N).
 
-    A table row (two float32 features) is read and accumulated as one complex64 number: torch's
-    gather and scatter-add of 1-d 8-byte elements are about ten times faster than of 2-wide rows
-    (measured on two cores), and autograd's embedding backward would also sort the indices.
+    A table row (two float32 features) is read as one complex64 number: torch's gather of 1-d
+    8-byte elements is about ten times faster than of 2-wide rows (measured on two cores), and
+    autograd's embedding backward would also sort the indices. The gradient is scattered into each
+    feature's strided column with a 1-d ``index_add_``. The arithmetic is real and feature-planar:
+    torch's complex products, and broadcasts over a trailing dimension of 2, are not vectorised on
+    the CPU and cost more than the gather itself.
     """
 
     @staticmethod
     def forward(ctx, table: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        corners = torch.view_as_complex(table).index_select(0, idx.reshape(-1)).view(idx.shape)  # (N, L, 8)
-        ctx.save_for_backward(idx, w, corners)
+        rows = torch.view_as_complex(table).index_select(0, idx.reshape(-1)).view(idx.shape)
+        first, second = rows.real.contiguous(), rows.imag.contiguous()  # (8, L, N) each
+        ctx.save_for_backward(idx, w, first, second)
         ctx.rows = table.shape[0]
-        return torch.view_as_real((corners * w).sum(-1))
+        return torch.stack([(first * w).sum(0), (second * w).sum(0)])
 
     @staticmethod
     def backward(ctx, grad: torch.Tensor):  # type: ignore[override]
-        idx, w, corners = ctx.saved_tensors
-        g = torch.view_as_complex(grad.contiguous())[..., None]  # (N, L, 1)
+        idx, w, first, second = ctx.saved_tensors
+        g = grad.contiguous()  # (2, L, N); autograd hands over a transposed view
         grad_table = grad_w = None
         if ctx.needs_input_grad[0]:
-            acc = torch.zeros(ctx.rows, dtype=corners.dtype, device=corners.device)
-            acc.index_add_(0, idx.reshape(-1), (g * w).reshape(-1))
-            grad_table = torch.view_as_real(acc)
+            grad_table = torch.zeros(ctx.rows, 2, dtype=first.dtype, device=first.device)
+            flat = idx.reshape(-1)
+            for f in range(2):  # into each feature's strided column: no interleaving copy
+                grad_table[:, f].index_add_(0, flat, (g[f] * w).reshape(-1))
         if ctx.needs_input_grad[2]:
-            grad_w = (g * corners.conj()).real
+            grad_w = g[0] * first + g[1] * second
         return grad_table, None, grad_w
 
 
@@ -119,20 +127,26 @@ class HashGrid(nn.Module):
         """Features (N, levels * FEATURES) at ``xyz`` (N, 3) normalised DRB, level-major; with
         ``band_weights`` (L,) each level's features are scaled by :meth:`level_weights`."""
         device, dtype = xyz.device, xyz.dtype
-        box_min, box_max = (torch.tensor(b, dtype=dtype, device=device) for b in (self.box_min, self.box_max))
-        unit = torch.minimum(((xyz - box_min) / self.side).clamp(min=0), (box_max - box_min) / self.side)
-        pos = unit[:, None, :] * torch.tensor(self.resolutions, dtype=dtype, device=device)[None, :, None]  # (N, L, 3) voxels
+        box_min, box_max = (torch.tensor(b, dtype=dtype, device=device)[:, None] for b in (self.box_min, self.box_max))
+        unit = torch.minimum(((xyz.T - box_min) / self.side).clamp(min=0), (box_max - box_min) / self.side)  # (3, N)
+        pos = unit[:, None, :] * torch.tensor(self.resolutions, dtype=dtype, device=device)[None, :, None]  # (3, L, N) voxels
         base = pos.detach().floor()
         frac = pos - base  # gradients reach xyz through the trilinear weights
-        m = torch.tensor(self.multipliers, device=device)  # (L, 3)
+        m = torch.tensor(self.multipliers, device=device).T[:, :, None]  # (3, L, 1)
         low = base.long() * m
-        term = torch.stack([low, low + m], -1)  # (N, L, 3, 2): an axis' share of the low / high vertex index
-        d = self.dense_levels  # levels [0, d) are dense, the finer ones hashed
-        parts = [_combine(term[:, :d], torch.add), _combine(term[:, d:], torch.bitwise_xor)]
-        offsets = torch.arange(self.levels, device=device)[None, :, None] * self.rows_per_level
-        idx = (torch.cat(parts, 1) & (self.rows_per_level - 1)) + offsets  # (N, L, 8)
-        w = _combine(torch.stack([1 - frac, frac], -1), torch.mul)  # (N, L, 8) trilinear weights
-        out = _TrilinearGather.apply(self.table, idx, w.to(self.table.dtype))  # (N, L, 2)
+        term = torch.stack([low, low + m], 1)  # (3, 2, L, N): an axis' share of the low / high vertex index
+        mask, d = self.rows_per_level - 1, self.dense_levels  # levels [0, d) are dense, the finer ones hashed
+        # XOR acts bit by bit, so the hashed shares are masked to the table's bits (int32 where the
+        # table's rows fit, half the memory traffic of int64) and the level's row offset, above
+        # those bits, rides on one axis.
+        index_dtype = torch.int32 if self.levels * self.rows_per_level < 2 ** 31 else torch.int64
+        offsets = torch.arange(self.levels, device=device, dtype=index_dtype)[:, None] * self.rows_per_level  # (L, 1)
+        dense = (_combine(term[:, :, :d], torch.add) & mask).to(index_dtype) + offsets[:d]
+        shares = (term[:, :, d:] & mask).to(index_dtype)
+        shares[0] += offsets[d:]
+        idx = torch.cat([dense, _combine(shares, torch.bitwise_xor)], 1)  # (8, L, N) table rows
+        w = _combine(torch.stack([1 - frac, frac], 1), torch.mul)  # (8, L, N) trilinear weights
+        out = _TrilinearGather.apply(self.table, idx, w.to(self.table.dtype))  # (2, L, N)
         if band_weights is not None:
             out = out * self.level_weights(band_weights).to(out)[None, :, None]
-        return out.reshape(xyz.shape[0], self.output_dim)
+        return out.permute(2, 1, 0).reshape(xyz.shape[0], self.output_dim)
