@@ -6,6 +6,9 @@ field is frozen, (a) on 8192 val left-half rays (what the protocol allows), and 
 right-half rays themselves (an oracle: an upper bound, not a result).
 
     python docs/results/demo-map/limits/appearance_oracle.py RUN
+
+from the repository root (PYTHONPATH=.), on the seed-0 survey at runs/survey-seed0. The rays are
+built with 30 000 pixels per image whatever RUN trained on, so every RUN is scored on the same rays.
 """
 import argparse, json, sys
 from pathlib import Path
@@ -22,7 +25,7 @@ ds = load_dataset(Path("runs/survey-seed0"))
 desc = _describe(argparse.Namespace(altitude_range=None, samples=[64, 64], profile="edge-grid", grid=[2, 2], boundary_margin=None), ds)
 st = T.TrainSettings(pixels_per_image=30000, assign_samples=64, depth_guided=(4, 4), eval_rays=4096)
 rays = T.build_cell_rays(ds, desc, st, T.SectionTimer(), lambda m: None, show=False)
-val_names = {r.appearance_index for r in ds.split("val")}
+val_rows = {r.appearance_index for r in ds.split("val")}  # appearance rows of the val images
 for c in [0, 1]:
     rec = json.loads((run / "resume" / f"cell_{c}.json").read_text())
     field = load_cell(cell_field_path(run, c), desc.fields[c], rec["field_sha256"]); field.eval()
@@ -32,7 +35,7 @@ for c in [0, 1]:
     vi = vi[torch.randperm(vi.numel(), generator=g)[:4096]]
     right = rays.val_table.select(vi)
     ti = torch.nonzero(rays.assignment[:, c]).flatten()
-    is_val = torch.isin(rays.table.appearance[ti], torch.tensor(sorted(val_names)))
+    is_val = torch.isin(rays.table.appearance[ti], torch.tensor(sorted(val_rows)))
     li = ti[is_val]
     left = rays.table.select(li[torch.randperm(li.numel(), generator=g)[:8192]])
     base = T._eval_psnr(model, right, desc, st)
