@@ -131,6 +131,7 @@ def test_grid_config_round_trips_and_grid_less_configs_keep_their_keys():
     (dict(grid_base_resolution=64, grid_finest_resolution=32), "grid_base_resolution"),
     (dict(grid_log2_table=30), "grid_log2_table"),
     (dict(xyz_dim=4), "grid_levels"),
+    (dict(grid_levels=128, grid_log2_table=24), "exceed 2\\^31 table rows"),
 ])
 def test_bad_grid_configs_are_refused_by_name(change, field):
     with pytest.raises(ValueError, match=field):

@@ -78,6 +78,9 @@ class FieldConfig:
             raise ValueError(f"field.grid_levels: a hash grid encodes 3-d positions, got xyz_dim {self.xyz_dim}")
         if not 1 <= self.grid_log2_table <= 24:
             raise ValueError(f"field.grid_log2_table: expected 1..24, got {self.grid_log2_table}")
+        if self.grid_levels << self.grid_log2_table >= 1 << 31:  # the encoding indexes rows in int32
+            raise ValueError(f"field.grid_levels: {self.grid_levels} levels of 2^{self.grid_log2_table} rows "
+                             f"exceed 2^31 table rows")
         if not 1 <= self.grid_base_resolution <= self.grid_finest_resolution:
             raise ValueError(f"field.grid_base_resolution: expected 1 <= base <= grid_finest_resolution, "
                              f"got {self.grid_base_resolution}, {self.grid_finest_resolution}")

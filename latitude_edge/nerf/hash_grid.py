@@ -136,13 +136,12 @@ class HashGrid(nn.Module):
         low = base.long() * m
         term = torch.stack([low, low + m], 1)  # (3, 2, L, N): an axis' share of the low / high vertex index
         mask, d = self.rows_per_level - 1, self.dense_levels  # levels [0, d) are dense, the finer ones hashed
-        # XOR acts bit by bit, so the hashed shares are masked to the table's bits (int32 where the
-        # table's rows fit, half the memory traffic of int64) and the level's row offset, above
-        # those bits, rides on one axis.
-        index_dtype = torch.int32 if self.levels * self.rows_per_level < 2 ** 31 else torch.int64
-        offsets = torch.arange(self.levels, device=device, dtype=index_dtype)[:, None] * self.rows_per_level  # (L, 1)
-        dense = (_combine(term[:, :, :d], torch.add) & mask).to(index_dtype) + offsets[:d]
-        shares = (term[:, :, d:] & mask).to(index_dtype)
+        # XOR acts bit by bit, so the hashed shares are masked to the table's bits (int32: FieldConfig
+        # keeps the table under 2^31 rows; half the memory traffic of int64) and the level's row
+        # offset, above those bits, rides on one axis.
+        offsets = torch.arange(self.levels, device=device, dtype=torch.int32)[:, None] * self.rows_per_level  # (L, 1)
+        dense = (_combine(term[:, :, :d], torch.add) & mask).int() + offsets[:d]
+        shares = (term[:, :, d:] & mask).int()
         shares[0] += offsets[d:]
         idx = torch.cat([dense, _combine(shares, torch.bitwise_xor)], 1)  # (8, L, N) table rows
         w = _combine(torch.stack([1 - frac, frac], 1), torch.mul)  # (8, L, N) trilinear weights
