@@ -16,7 +16,8 @@ Usage, from the repository root with PYTHONPATH=. and the project's environment:
 
     python docs/results/demo-map/limits/plateau.py DATA OUT VARIANT [key=value ...]
 
-key=value overrides TrainSettings fields (pixels_per_image=all keeps every pixel). It trains
+key=value overrides TrainSettings fields (pixels_per_image=all keeps every pixel), and
+log2_table=N the hash table's rows per level (2^N; edge-grid has 15). It trains
 all four cells two at a time; sections 9 and 10 read cells 0 and 1 from OUT/resume/cell_*.json.
 """
 import argparse, dataclasses, json, sys
@@ -26,7 +27,9 @@ from torch import nn
 from torch.nn import functional as F
 from latitude_edge.dataset import load_dataset
 from latitude_edge.nerf import field as field_mod
+from latitude_edge.nerf.config import FieldConfig
 from latitude_export.commands.train_nerf import _describe
+from latitude_export.nerf_training import parallel
 from latitude_export.nerf_training.trainer import TrainSettings, train_cells
 
 variant = sys.argv[3]
@@ -80,21 +83,29 @@ if variant == "gain":
         return (_colour(self, h, pe_dir, appearance) * gain).clamp(max=1.0)
     field_mod.MegaNeRFField.__init__ = init
     field_mod.MegaNeRFField._colour = colour
+overrides = dict(a.split("=") for a in sys.argv[4:])
+if "log2_table" in overrides:  # at module level, like the variants, so that the workers see it too
+    log2_table = int(overrides.pop("log2_table"))
+    _edge_grid = FieldConfig.edge_grid.__func__
+    FieldConfig.edge_grid = classmethod(lambda cls, *a: _edge_grid(cls, *a).replace(grid_log2_table=log2_table))
+if variant == "line-appearance":  # the workers load the dataset again, from its path
+    def load_dataset(root, *a, _load=load_dataset, **k):
+        ds = _load(root, *a, **k)
+        lines = sorted({json.dumps(r.lighting, sort_keys=True) for r in ds.records})
+        return dataclasses.replace(ds, records=tuple(
+            dataclasses.replace(r, appearance_index=lines.index(json.dumps(r.lighting, sort_keys=True))) for r in ds.records))
+    parallel.load_dataset = load_dataset
 
 if __name__ == "__main__":
     data, out = Path(sys.argv[1]), Path(sys.argv[2])
     torch.set_num_threads(2)
     ds = load_dataset(data)
-    if variant == "line-appearance":
-        lines = sorted({json.dumps(r.lighting, sort_keys=True) for r in ds.records})
-        ds = dataclasses.replace(ds, records=tuple(
-            dataclasses.replace(r, appearance_index=lines.index(json.dumps(r.lighting, sort_keys=True))) for r in ds.records))
-        print(f"{len(lines)} appearance rows in use, one per lighting", flush=True)
     desc = _describe(argparse.Namespace(altitude_range=None, samples=[64, 64], profile="edge-grid", grid=[2, 2], boundary_margin=None), ds)
     kw = dict(iterations=36000, batch_rays=512, lr=5e-3, depth_weight=0.01, eval_every=3000, checkpoint_every=3000,
               pixels_per_image=30000, assign_samples=64, depth_guided=(4, 4))
-    for k, v in (a.split("=") for a in sys.argv[4:]):
+    for k, v in overrides.items():
         kw[k] = (tuple(int(x) for x in v.split(",")) if k == "depth_guided" else None if v == "all"
                  else int(v) if k in ("batch_rays", "iterations", "pixels_per_image", "eval_every", "checkpoint_every") else float(v))
-    print(variant, kw, flush=True)
+    print(variant, kw, f"hash tables 2^{desc.fields[0].grid_log2_table}",
+          f"appearance rows in use {len({r.appearance_index for r in ds.records})}", flush=True)
     train_cells(ds, desc, out, TrainSettings(**kw), workers=2)
