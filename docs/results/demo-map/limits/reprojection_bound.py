@@ -37,12 +37,9 @@ from latitude_edge.dataset import load_dataset
 from latitude_edge.sim.city import City
 from latitude_edge.sim.city_renderer import render_rgbd
 from latitude_edge.sim.lighting import Lighting
+from latitude_export.nerf_training.trainer import psnr
 
 VISIBLE_ABS_M, VISIBLE_REL = 0.2, 0.02
-
-
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    return float(-10.0 * np.log10(np.mean((a - b) ** 2)))
 
 
 def surface_points(record, depth: np.ndarray) -> np.ndarray:
@@ -118,7 +115,7 @@ def main(data: Path, out: Path) -> None:
         for m in ("raw", "relit"):
             for kind, est in (("nearest", near[m]), ("mean", acc[m] / np.maximum(wsum, 1e-12)[:, None])):
                 img = np.where(seen[:, None], est, fill).astype(np.float32).reshape(h, w, 3)
-                row[f"{kind}_{m}_db"] = psnr(img[:, w // 2:], truth[:, w // 2:])
+                row[f"{kind}_{m}_db"] = psnr(float(np.mean((img[:, w // 2:] - truth[:, w // 2:]) ** 2)))
                 imgs[f"{kind}_{m}"] = img
         rows.append(row)
         if vi < 6:
