@@ -3,7 +3,6 @@ cells trained in worker processes, or killed and resumed, end bit-identical to o
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -23,7 +22,7 @@ from latitude_edge.nerf.mega_nerf import MegaNeRF
 from latitude_export.cli import main as export_main
 from latitude_export.pack import pack_checkpoint
 from latitude_edge.nerf.precision import native_bfloat16
-from latitude_export.commands.train_nerf import _describe
+from latitude_export.commands.train_nerf import describe_map
 from latitude_export.nerf_training import trainer as trainer_module
 from latitude_export.nerf_training.resume import STATE_FORMAT, read_cell_record, write_state
 from latitude_export.nerf_training.trainer import (SectionTimer, TrainSettings, _settings_json, build_cell_rays, initial_field,
@@ -57,8 +56,7 @@ def test_train_nerf_refuses_dataset_without_altitude_range(tmp_path):
 
 def _small_description(dataset, grid):
     """The edge map description of the small survey on ``grid`` with 8 + 8 samples per ray."""
-    return _describe(argparse.Namespace(altitude_range=None, samples=[8, 8], profile="edge", grid=grid,
-                                        boundary_margin=1.15), dataset)
+    return describe_map(dataset, tuple(grid), "edge", samples=(8, 8), boundary_margin=1.15)
 
 
 def _tiny_run(small_survey, out, workers: int, interrupt_after: int | None = None):

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -142,21 +143,30 @@ def _init_description(args: argparse.Namespace, dataset) -> MapDescription:
 def _describe(args: argparse.Namespace, dataset) -> MapDescription:
     if args.grid is None:
         raise UserError("--grid GX GY is required (unless --init-from MAP)")
-    profile_name = args.profile or "edge"
+    return describe_map(dataset, tuple(args.grid), args.profile or "edge", args.samples, args.altitude_range,
+                        args.boundary_margin)
+
+
+def describe_map(dataset, grid: tuple[int, int], profile: str = "edge", samples: Sequence[int] | None = None,
+                 altitude_range: Sequence[float] | None = None, boundary_margin: float | None = None) -> MapDescription:
+    """A fresh map's description for ``dataset`` (cells on a ``grid`` GX x GY, profile ``paper``,
+    ``edge`` or ``edge-grid``): ``samples`` (coarse, fine) per ray (``None``: the profile's),
+    ``altitude_range`` (top, ground) metric DRB down (``None``: the dataset's side file),
+    ``boundary_margin`` of the cell routing (``None``: upstream's 1.15)."""
     norm = dataset.normalisation
-    altitude = args.altitude_range if args.altitude_range is not None else dataset.ray_altitude_range_m
+    altitude = altitude_range if altitude_range is not None else dataset.ray_altitude_range_m
     if altitude is None:
-        raise UserError(f"{args.data}: no ray_altitude_range in the dataset side file; pass --altitude-range TOP GROUND (metres, DRB down)")
-    coarse, fine = args.samples if args.samples is not None else PROFILE_SAMPLES[profile_name]
+        raise UserError(f"{dataset.root}: no ray_altitude_range in the dataset side file; pass --altitude-range TOP GROUND (metres, DRB down)")
+    coarse, fine = samples if samples is not None else PROFILE_SAMPLES[profile]
     sampling = SamplingConfig(coarse, fine, near=1.0 / norm.pose_scale_factor, far=2.0,
                               altitude_range=(norm.altitude_to_normalised(altitude[0]), norm.altitude_to_normalised(altitude[1])))
     positions = np.stack([r.c2w_normalised[:, 3] for r in dataset.records])
-    layout = grid_layout(positions, tuple(args.grid), 1.15 if args.boundary_margin is None else args.boundary_margin)
+    layout = grid_layout(positions, tuple(grid), 1.15 if boundary_margin is None else boundary_margin)
     names = appearance_rows(dataset)
-    if profile_name == "edge-grid":  # each cell's hash grid covers its own box
+    if profile == "edge-grid":  # each cell's hash grid covers its own box
         fields = [FieldConfig.edge_grid(dataset.appearance_count, lo, hi)
-                  for lo, hi in cell_boxes(positions, tuple(args.grid), sampling.altitude_range)]
+                  for lo, hi in cell_boxes(positions, tuple(grid), sampling.altitude_range)]
     else:
-        profile = FieldConfig.paper if profile_name == "paper" else FieldConfig.edge
-        fields = [profile(dataset.appearance_count)] * layout.cell_count
+        make = FieldConfig.paper if profile == "paper" else FieldConfig.edge
+        fields = [make(dataset.appearance_count)] * layout.cell_count
     return MapDescription(norm, dataset.geo_reference, sampling, layout, fields, names)

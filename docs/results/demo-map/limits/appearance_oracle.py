@@ -10,19 +10,19 @@ right-half rays themselves (an oracle: an upper bound, not a result).
 from the repository root (PYTHONPATH=.), on the seed-0 survey at runs/survey-seed0. The rays are
 built with 30 000 pixels per image whatever RUN trained on, so every RUN is scored on the same rays.
 """
-import argparse, json, sys
+import json, sys
 from pathlib import Path
 import torch
 from latitude_edge.dataset import load_dataset
 from latitude_edge.maps.files import load_cell
-from latitude_export.commands.train_nerf import _describe
+from latitude_export.commands.train_nerf import describe_map
 from latitude_export.nerf_training import trainer as T
 from latitude_export.nerf_training.resume import cell_field_path
 
 torch.set_num_threads(1)
 run = Path(sys.argv[1])
 ds = load_dataset(Path("runs/survey-seed0"))
-desc = _describe(argparse.Namespace(altitude_range=None, samples=[64, 64], profile="edge-grid", grid=[2, 2], boundary_margin=None), ds)
+desc = describe_map(ds, (2, 2), "edge-grid", samples=(64, 64))
 st = T.TrainSettings(pixels_per_image=30000, assign_samples=64, depth_guided=(4, 4), eval_rays=4096)
 rays = T.build_cell_rays(ds, desc, st, T.SectionTimer(), lambda m: None, show=False)
 val_rows = {r.appearance_index for r in ds.split("val")}  # appearance rows of the val images

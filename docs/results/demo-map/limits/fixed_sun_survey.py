@@ -7,7 +7,7 @@ generator as before, and its result is replaced. Usage (repository root, PYTHONP
 """
 import sys
 from latitude_edge.sim import lighting as L
-from latitude_export import survey, cli
+from latitude_export import cli
 
 _orig = L.Lighting.sample.__func__
 
@@ -15,7 +15,6 @@ def fixed(cls, rng, kind="survey", shadows=False):
     _orig(cls, rng, kind, shadows)  # consume the rng as before, so poses match the varying-sun survey
     return cls(sun_azimuth_deg=135.0, sun_elevation_deg=52.5, exposure=1.0, white_balance=(1.0, 1.0, 1.0), ambient=0.35)
 
-L.Lighting.sample = classmethod(fixed)
-survey.Lighting.sample = classmethod(fixed)
+L.Lighting.sample = classmethod(fixed)  # the class survey.py draws from, too
 if __name__ == "__main__":
     sys.exit(cli.main(["synth", "--seed", "0", "--preset", "default", "--out", sys.argv[1]]))

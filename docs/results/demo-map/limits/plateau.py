@@ -20,7 +20,7 @@ key=value overrides TrainSettings fields (pixels_per_image=all keeps every pixel
 log2_table=N the hash table's rows per level (2^N; edge-grid has 15). It trains
 all four cells two at a time; sections 9 and 10 read cells 0 and 1 from OUT/resume/cell_*.json.
 """
-import argparse, dataclasses, json, sys
+import dataclasses, json, sys
 from pathlib import Path
 import torch
 from torch import nn
@@ -28,7 +28,7 @@ from torch.nn import functional as F
 from latitude_edge.dataset import load_dataset
 from latitude_edge.nerf import field as field_mod
 from latitude_edge.nerf.config import FieldConfig
-from latitude_export.commands.train_nerf import _describe
+from latitude_export.commands.train_nerf import describe_map
 from latitude_export.nerf_training import parallel
 from latitude_export.nerf_training.trainer import TrainSettings, train_cells
 
@@ -100,12 +100,13 @@ if __name__ == "__main__":
     data, out = Path(sys.argv[1]), Path(sys.argv[2])
     torch.set_num_threads(2)
     ds = load_dataset(data)
-    desc = _describe(argparse.Namespace(altitude_range=None, samples=[64, 64], profile="edge-grid", grid=[2, 2], boundary_margin=None), ds)
+    desc = describe_map(ds, (2, 2), "edge-grid", samples=(64, 64))
     kw = dict(iterations=36000, batch_rays=512, lr=5e-3, depth_weight=0.01, eval_every=3000, checkpoint_every=3000,
               pixels_per_image=30000, assign_samples=64, depth_guided=(4, 4))
+    ints = {f.name for f in dataclasses.fields(TrainSettings) if type(f.default) is int} | {"pixels_per_image"}
     for k, v in overrides.items():
         kw[k] = (tuple(int(x) for x in v.split(",")) if k == "depth_guided" else None if v == "all"
-                 else int(v) if k in ("batch_rays", "iterations", "pixels_per_image", "eval_every", "checkpoint_every") else float(v))
+                 else int(v) if k in ints else float(v))
     print(variant, kw, f"hash tables 2^{desc.fields[0].grid_log2_table}",
           f"appearance rows in use {len({r.appearance_index for r in ds.records})}", flush=True)
     train_cells(ds, desc, out, TrainSettings(**kw), workers=2)

@@ -70,12 +70,13 @@ def observe(points: np.ndarray, shape: tuple[int, int], record, rgb: np.ndarray,
 def main(data: Path, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     ds = load_dataset(data)
-    meta = json.loads((data / "latitude.json").read_text())
-    lighting = {k: Lighting.from_dict(v, f"lighting.{k}") for k, v in meta["lighting"].items()}
-    city = City.generate(int(meta["city"]["seed"]), meta["city"]["preset"])
+    if ds.side is None or ds.side.city_seed is None or any(r.lighting is None for r in ds.records):
+        sys.exit(f"{data}: expected a synthetic-city dataset (latitude.json with the city and every image's lighting)")
+    city = City.generate(ds.side.city_seed, ds.side.city_preset)
+    key = {r.name: json.dumps(r.lighting, sort_keys=True) for r in ds.records}  # one per survey line
     train = ds.split("train")
     train_img = [(r, ds.load_rgb(r), ds.load_depth(r)) for r in train]
-    keys = sorted({json.dumps(lighting[r.name].to_dict(), sort_keys=True) for r in train})
+    keys = sorted({key[r.name] for r in train})
     rows, panels = [], []
     for vi, rec in enumerate(ds.split("val")):
         truth, depth = ds.load_rgb(rec), ds.load_depth(rec)
@@ -83,10 +84,10 @@ def main(data: Path, out: Path) -> None:
         pts = surface_points(rec, depth)
         solid = np.isfinite(pts).all(1)
         pts = np.where(solid[:, None], pts, 0.0)
-        own, _ = render_rgbd(city, rec.camera, rec.c2w_metric, lighting[rec.name])
+        own, _ = render_rgbd(city, rec.camera, rec.c2w_metric, Lighting.from_dict(rec.lighting, f"lighting.{rec.name}"))
         ratio = {}
         for k in keys:
-            other, _ = render_rgbd(city, rec.camera, rec.c2w_metric, Lighting.from_dict(json.loads(k)))
+            other, _ = render_rgbd(city, rec.camera, rec.c2w_metric, Lighting.from_dict(json.loads(k), "lighting"))
             r = own.reshape(-1, 3) / np.maximum(other.reshape(-1, 3), 1e-3)
             ratio[k] = np.where(other.reshape(-1, 3) > 1e-3, r, 1.0).astype(np.float32)
         n = pts.shape[0]
@@ -97,7 +98,7 @@ def main(data: Path, out: Path) -> None:
         for tr, rgb, tdepth in train_img:
             colour, dist, ok = observe(pts, (h, w), tr, rgb, tdepth)
             ok &= solid
-            relit = np.clip(colour * ratio[json.dumps(lighting[tr.name].to_dict(), sort_keys=True)], 0.0, 1.0)
+            relit = np.clip(colour * ratio[key[tr.name]], 0.0, 1.0)
             closer = ok & (dist < best_d)
             best_d[closer] = dist[closer]
             near["raw"][closer], near["relit"][closer] = colour[closer], relit[closer]
