@@ -43,8 +43,10 @@ def _images(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
     return rgb, depth
 
 
-def _write(root: Path, names: dict[str, list[str]], side: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Write a dataset with the given {split: [stems]} and return (poses, rgbs, depths) in that order."""
+def _write(root: Path, names: dict[str, list[str]], side: bool = True,
+           groups: dict[str, str] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Write a dataset with the given {split: [stems]} (and capture ``groups`` {stem: group} into
+    the side file) and return (poses, rgbs, depths) in that order."""
     flat = [(split, n) for split, ns in names.items() for n in ns]
     poses = _poses(len(flat))
     rgbs, depths = _images(len(flat))
@@ -52,7 +54,7 @@ def _write(root: Path, names: dict[str, list[str]], side: bool = True) -> tuple[
     w = DatasetWriter(root, normalisation_for_poses(poses), info)
     for i, (split, n) in enumerate(flat):
         w.add(n, split, CAM, poses[i], rgbs[i], depths[i] if side else None,
-              {"exposure": 1.0 + i} if side else None, f"DJI_{i:04d}.JPG")
+              {"exposure": 1.0 + i} if side else None, f"DJI_{i:04d}.JPG", None if groups is None else groups.get(n))
     w.close()
     return poses, rgbs, depths
 
@@ -120,6 +122,34 @@ def test_appearance_index_is_position_in_sorted_train_val_union(tmp_path):
         assert {r.name: r.appearance_index for r in ds} == {r.name: expected[r.name + ".pt"] for r in ds}
         assert [r.split for r in ds] == sorted((r.split for r in ds), key=splits.index)
     assert [r.name for r in load_dataset(tmp_path, ("train",))] == ["a10", "b", "d"]
+
+
+def test_appearance_groups_give_one_row_per_capture_group(tmp_path):
+    groups = {"b": "line-2", "d": "line-1", "a10": "line-2", "a2": "line-1", "c": "line-3", "t": "line-9"}
+    _write(tmp_path, {"train": ["b", "d", "a10"], "val": ["a2", "c"]}, groups=groups)
+    side = SideInfo.read(tmp_path / "latitude.json")
+    assert side.capture_groups == {k: v for k, v in groups.items() if k != "t"}
+    for splits in (("train", "val"), ("val",)):
+        ds = load_dataset(tmp_path, splits, appearance_groups=side.capture_groups)
+        assert ds.appearance_names == ("line-1", "line-2", "line-3") and ds.appearance_count == 3
+        assert {r.name: r.appearance_index for r in ds} == {r.name: int(groups[r.name][-1]) - 1 for r in ds}
+        assert ds.appearance_groups == side.capture_groups  # train and val images only, whichever split is loaded
+    per_image = load_dataset(tmp_path)
+    assert per_image.appearance_names == ("a10", "a2", "b", "c", "d") and per_image.appearance_groups is None
+    with pytest.raises(DatasetError, match=r"appearance groups name no capture group for image\(s\) \['c'\]"):
+        load_dataset(tmp_path, appearance_groups={k: v for k, v in groups.items() if k != "c"})
+
+
+def test_malformed_capture_groups_are_refused(tmp_path):
+    _write(tmp_path, {"train": ["a"], "val": ["b"]})
+    side = json.loads((tmp_path / "latitude.json").read_text())
+    side["capture_groups"] = {"a": ""}
+    (tmp_path / "latitude.json").write_text(json.dumps(side))
+    with pytest.raises(DatasetError, match="latitude.json: capture_groups: expected an object"):
+        load_dataset(tmp_path)
+    with pytest.raises(ValueError, match="capture_group must be a non-empty string"):
+        DatasetWriter(tmp_path / "new", normalisation_for_poses(_poses(1)), SideInfo()).add(
+            "x", "train", CAM, _poses(1)[0], _images(1)[0][0], capture_group="")
 
 
 def test_test_split_has_no_appearance_rows(tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -21,7 +22,7 @@ def test_description_json_round_trip():
     d = tiny_description()
     back = MapDescription.from_dict(json.loads(json.dumps(d.to_dict())))
     assert back.to_dict() == d.to_dict()
-    assert back.fields == d.fields and back.image_names == d.image_names and back.sampling == d.sampling
+    assert back.fields == d.fields and back.appearance_names == d.appearance_names and back.sampling == d.sampling
     np.testing.assert_array_equal(back.layout.centroids, d.layout.centroids)
 
 
@@ -31,12 +32,35 @@ def test_description_errors_name_the_key():
     with pytest.raises(ValueError, match=r"missing key\(s\) \['sampling'\]"):
         MapDescription.from_dict(doc)
     doc = tiny_description().to_dict()
-    doc["image_names"] = doc["image_names"][:2]
-    with pytest.raises(ValueError, match=r"fields\[0\].appearance_count: 3 does not match the 2 image_names"):
+    doc["appearance_names"] = doc["appearance_names"][:2]
+    with pytest.raises(ValueError, match=r"fields\[0\].appearance_count: 3 does not match the 2 appearance_names"):
         MapDescription.from_dict(doc)
     doc = tiny_description().to_dict()
     doc["fields"][1]["layers"] = 0
     with pytest.raises(ValueError, match=r"map.fields\[1\]|layers"):
+        MapDescription.from_dict(doc)
+
+
+def _grouped(d: MapDescription) -> MapDescription:
+    """``d`` with two appearance rows, one per capture group of its three images."""
+    return dataclasses.replace(d, fields=[f.replace(appearance_count=2) for f in d.fields], appearance_names=["line-a", "line-b"],
+                               appearance_groups={"000000": "line-b", "000001": "line-a", "000002": "line-b"})
+
+
+def test_grouped_description_round_trips_and_checks_its_groups():
+    d = _grouped(tiny_description())
+    back = MapDescription.from_dict(json.loads(json.dumps(d.to_dict())))
+    assert back.appearance_groups == d.appearance_groups and back.appearance_names == ["line-a", "line-b"]
+    assert d.subset([2]).appearance_groups == d.appearance_groups
+    doc = tiny_description().to_dict()
+    del doc["appearance_groups"]  # maps from before capture groups: one row per image
+    assert MapDescription.from_dict(doc).appearance_groups == {}
+    doc = d.to_dict()
+    doc["appearance_groups"]["000002"] = "line-c"
+    with pytest.raises(ValueError, match="map: appearance_groups: its 3 groups are not the 2 sorted appearance_names"):
+        MapDescription.from_dict(doc)
+    doc["appearance_groups"] = ["line-a"]
+    with pytest.raises(ValueError, match=r"map.appearance_groups: expected an object"):
         MapDescription.from_dict(doc)
 
 
@@ -45,7 +69,7 @@ def test_subset_keeps_order_and_routing_parameters():
     sub = d.subset([3, 1])
     np.testing.assert_array_equal(sub.layout.centroids, d.layout.centroids[[3, 1]])
     assert sub.layout.grid_dim == (1, 2) and sub.layout.boundary_margin == d.layout.boundary_margin
-    assert sub.fields == [d.fields[3], d.fields[1]] and sub.image_names == d.image_names
+    assert sub.fields == [d.fields[3], d.fields[1]] and sub.appearance_names == d.appearance_names
     with pytest.raises(ValueError, match="distinct indices"):
         d.subset([1, 1])
 
@@ -93,11 +117,19 @@ def test_tile_geometry():
         assign_tiles(d, 0.0)
 
 
-def _manifest(tmp_path) -> TilePackManifest:
+def _manifest(tmp_path, grouped: bool = False) -> TilePackManifest:
     description, model = make_checkpoint(tmp_path / "ckpt")
     files = [CellFile(cell_file_name(i), save_cell(tmp_path / "pack" / cell_file_name(i), f), state_bytes(f))
              for i, f in enumerate(model.cells)]
-    return TilePackManifest(description, TILE_SIZE_M, files)
+    return TilePackManifest(_grouped(description) if grouped else description, TILE_SIZE_M, files)
+
+
+def test_manifest_keeps_the_capture_groups(tmp_path):
+    manifest = _manifest(tmp_path, grouped=True)
+    write_manifest(tmp_path / "pack", manifest)
+    doc = json.loads((tmp_path / "pack" / "manifest.json").read_text())
+    assert doc["appearance_names"] == ["line-a", "line-b"] and doc["appearance_groups"]["000001"] == "line-a"
+    assert read_manifest(tmp_path / "pack").description.appearance_groups == manifest.description.appearance_groups
 
 
 def test_manifest_round_trip_and_contents(tmp_path):
@@ -134,6 +166,7 @@ def test_manifest_round_trip_and_contents(tmp_path):
     (lambda d: d["cells"][0].update(weights_file="../x.safetensors"), r"expected a path inside the pack"),
     (lambda d: d["tiles"][0].update(cells=[0, 1]), r"key 'tiles': the listed tiles do not match"),
     (lambda d: d["geo_reference"].pop("latitude_deg"), r"manifest\.json: .*geo_reference.*latitude_deg"),
+    (lambda d: d.update(appearance_groups={"000000": "x"}), r"manifest\.json: .*appearance_groups: its 1 groups are not the 3"),
 ])
 def test_manifest_errors_name_file_and_key(tmp_path, edit, message):
     manifest = _manifest(tmp_path)

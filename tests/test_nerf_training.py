@@ -218,13 +218,46 @@ def test_train_nerf_init_from_refuses_layout_options_and_another_dataset_s_map(s
     description = _small_description(dataset, [1, 1])
     model = MegaNeRF(description.layout, [initial_field(description, TrainSettings(), 0)])
     save_map_checkpoint(tmp_path / "ours", description, model)
-    save_map_checkpoint(tmp_path / "other", dataclasses.replace(description, image_names=description.image_names[::-1]), model)
+    save_map_checkpoint(tmp_path / "other", dataclasses.replace(description, appearance_names=description.appearance_names[::-1]), model)
     args = ["train-nerf", "--data", str(small_survey), "--out", str(tmp_path / "o"), "--init-from"]
     assert export_main(args + [str(tmp_path / "ours"), "--grid", "1", "1"]) == 2
-    assert "--init-from keeps the map's layout, fields and sampling: drop --grid" in capsys.readouterr().err
+    assert "--init-from keeps the map's layout, fields, sampling and appearance rows: drop --grid" in capsys.readouterr().err
     assert export_main(args + [str(tmp_path / "other")]) == 2
-    assert "other: the map's 48 appearance rows are not the dataset's 48 images (they first differ at row 0)" in capsys.readouterr().err
+    assert "other: the map's 48 appearance rows are not the dataset's 48 (they first differ at row 0)" in capsys.readouterr().err
     assert export_main(args + [str(tmp_path)]) == 2
     assert "neither a map checkpoint (model.json) nor a tile pack (manifest.json)" in capsys.readouterr().err
     assert export_main(["train-nerf", "--data", str(small_survey), "--out", str(tmp_path / "o")]) == 2
     assert "--grid GX GY is required (unless --init-from MAP)" in capsys.readouterr().err
+
+
+def test_capture_group_rows_are_trained_by_the_workers_and_kept_by_a_fine_tune(small_survey, tmp_path, capsys):
+    """One appearance row per survey line (2 layers x 4 lines of the small preset), trained in two
+    worker processes that reload the dataset with the map's groups; a fine-tune keeps them."""
+    common = ["--iterations", "20", "--batch-rays", "128", "--depth-guided", "4", "4", "--threads", "2", "--workers", "2",
+              "--assign-samples", "16", "--eval-every", "10", "--checkpoint-every", "10", "--pixels-per-image", "1500"]
+    out = tmp_path / "map"
+    assert export_main(["train-nerf", "--data", str(small_survey), "--grid", "2", "1", "--samples", "8", "8",
+                        "--appearance", "capture-group", "--out", str(out)] + common) == 0
+    description = json.loads((out / "model.json").read_text())["map"]
+    groups = load_dataset(small_survey).side.capture_groups
+    assert len(groups) == 48 and description["appearance_groups"] == groups
+    assert description["appearance_names"] == sorted(set(groups.values())) and len(description["appearance_names"]) == 8
+    assert all(f["appearance_count"] == 8 for f in description["fields"])
+    assert export_main(["train-nerf", "--init-from", str(out), "--data", str(small_survey), "--out", str(tmp_path / "ft")]
+                       + common) == 0
+    assert json.loads((tmp_path / "ft" / "model.json").read_text())["map"]["appearance_groups"] == groups
+    assert export_main(["train-nerf", "--init-from", str(out), "--data", str(small_survey), "--out", str(tmp_path / "x"),
+                        "--appearance", "image"]) == 2
+    assert "drop --appearance" in capsys.readouterr().err
+
+
+def test_capture_groups_from_a_file_and_their_errors(small_survey, tmp_path, capsys):
+    args = ["train-nerf", "--data", str(small_survey), "--grid", "1", "1", "--out", str(tmp_path / "o")]
+    assert export_main(args + ["--capture-groups", str(tmp_path / "g.json")]) == 2
+    assert "--capture-groups: only used with --appearance capture-group" in capsys.readouterr().err
+    (tmp_path / "g.json").write_text(json.dumps({"000000": "a"}))
+    assert export_main(args + ["--appearance", "capture-group", "--capture-groups", str(tmp_path / "g.json")]) == 2
+    assert "appearance groups name no capture group for image(s) ['000001'" in capsys.readouterr().err
+    (tmp_path / "g.json").write_text("[1]")
+    assert export_main(args + ["--appearance", "capture-group", "--capture-groups", str(tmp_path / "g.json")]) == 2
+    assert "g.json: expected a JSON object {image stem: non-empty group name}" in capsys.readouterr().err

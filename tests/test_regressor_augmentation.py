@@ -133,8 +133,22 @@ def test_appearance_rows_must_name_the_same_images_as_the_map():
     cam = PinholeCamera(8, 6, 6.0, 6.0, 4.0, 3.0)
     norm = tiny_description().normalisation
     record = ImageRecord("000001", "train", 1, cam, np.zeros((3, 4)), norm, Path("x.png"))
-    check_appearance_rows(IMAGE_NAMES, [record], "pack")
-    with pytest.raises(ValueError, match="pack: appearance row 1 of training image '000009' is '000001.jpg'"):
-        check_appearance_rows(IMAGE_NAMES, [replace(record, name="000009")], "pack")
-    with pytest.raises(ValueError, match="row 5 .* is 'nothing'"):
-        check_appearance_rows(IMAGE_NAMES, [replace(record, appearance_index=5)], "pack")
+    description = tiny_description()
+    assert description.appearance_names == IMAGE_NAMES
+    check_appearance_rows(description, [record], "pack")
+    with pytest.raises(ValueError, match=r"pack: appearance row 1 of training image '000009' \(the image\) is '000001.jpg'"):
+        check_appearance_rows(description, [replace(record, name="000009")], "pack")
+    with pytest.raises(ValueError, match="row 5 .* is nothing"):
+        check_appearance_rows(description, [replace(record, appearance_index=5)], "pack")
+
+
+def test_appearance_rows_of_a_grouped_map_are_the_capture_groups():
+    cam = PinholeCamera(8, 6, 6.0, 6.0, 4.0, 3.0)
+    base = tiny_description()
+    groups = {"000000": "line-a", "000001": "line-b", "000002": "line-b"}
+    description = replace(base, fields=[replace(f, appearance_count=2) for f in base.fields],
+                          appearance_names=["line-a", "line-b"], appearance_groups=groups)
+    record = ImageRecord("000002", "train", 1, cam, np.zeros((3, 4)), description.normalisation, Path("x.png"))
+    check_appearance_rows(description, [record], "pack")
+    with pytest.raises(ValueError, match=r"row 0 of training image '000002' \(capture group 'line-b'\) is 'line-a'"):
+        check_appearance_rows(description, [replace(record, appearance_index=0)], "pack")

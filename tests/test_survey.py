@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import math
 
 import numpy as np
@@ -147,6 +148,16 @@ def test_synth_survey_loads_with_reader(small_synth, small_city):
     top, ground = survey.ray_altitude_range_m
     assert top < -small_city.max_height_m and ground > 0
     assert (survey.root / "preview.png").is_file()
+    # each image's capture group is its flight line, and a line shares one lighting
+    lines = (line.split(",") for line in (survey.root / "mappings.txt").read_text().split())
+    originals = {meta[:-len(".pt")]: orig for orig, meta in lines}
+    groups = survey.side.capture_groups
+    assert set(groups) == {r.name for r in survey}
+    assert all(originals[stem].startswith(f"survey_{group}_shot") for stem, group in groups.items())
+    lighting: dict[str, set[str]] = {}
+    for r in survey:
+        lighting.setdefault(groups[r.name], set()).add(json.dumps(r.lighting, sort_keys=True))
+    assert all(len(v) == 1 for v in lighting.values())
     for r in survey:
         rgb, depth = survey.load_rgb(r), survey.load_depth(r)
         assert rgb.shape == (80, 160, 3) and depth.shape == (80, 160)

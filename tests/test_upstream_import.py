@@ -87,7 +87,7 @@ def test_grid_description_follows_the_upstream_files(grid_map):
     assert layout.grid_dim == (2, 2) and layout.boundary_margin == 1.15 and layout.cluster_2d == latitude
     np.testing.assert_allclose(description.normalisation.origin_drb, fx.ORIGIN)
     assert description.normalisation.pose_scale_factor == fx.SCALE
-    assert description.image_names == fx.IMAGE_NAMES
+    assert description.appearance_names == fx.IMAGE_NAMES
     assert description.fields == [FieldConfig(3, 2, 4, 16, (2,), 8, 4, 5)] * 4
     assert description.geo == GEO and manifest.tile_size_m == 20.0
     assert sorted(c for cells in manifest.tile_cells.values() for c in cells) == [0, 1, 2, 3]
@@ -117,7 +117,7 @@ def test_single_cell_container_with_placeholder_layout(tmp_path):
         with pytest.warns(UpstreamImportWarning, match="appearance_0 .. appearance_4"):
             description, _ = import_upstream(UpstreamFiles(tmp_path / "coordinates.pt", tmp_path / "training.yaml",
                                                            container=tmp_path / "single.pt", params=params), GEO, out, 100.0, False)
-        assert description.layout.grid_dim == (1, 1) and description.image_names[4] == "appearance_4"
+        assert description.layout.grid_dim == (1, 1) and description.appearance_names[4] == "appearance_4"
         c2w_n = fx.poses_normalised()[1]
         _, rgb, _ = _render_pack(out, c2w_n, 1)
         ref, _ = fx.ref_render(_states(cells), np.zeros((1, 3)), CAMERA, c2w_n, COARSE, FINE, 1)

@@ -35,7 +35,7 @@ def test_import_with_lat_lon_alt_writes_a_pack(upstream, tmp_path, capsys):
     description, _ = load_map(out)
     np.testing.assert_array_equal(description.geo.r_ned_drb, R_NED_DRB_SOUTH_BACK)  # the documented default rotation
     assert (description.geo.latitude_deg, description.geo.longitude_deg, description.geo.altitude_m) == (47.37, 8.54, 408.0)
-    assert description.image_names == fx.IMAGE_NAMES
+    assert description.appearance_names == fx.IMAGE_NAMES
 
 
 def test_import_with_a_geo_json_and_warnings_on_stderr(upstream, tmp_path, capsys):

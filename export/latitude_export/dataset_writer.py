@@ -51,7 +51,7 @@ def normalisation_for_poses(c2w_metric: np.ndarray, ray_reach_m: float = 0.0) ->
 class DatasetWriter:
     """Writes one dataset directory image by image; call :meth:`close` at the end.
 
-    ``side``: the side-file template (its ``lighting`` is filled from :meth:`add`), or ``None``
+    ``side``: the side-file template (its ``lighting`` and ``capture_groups`` are filled from :meth:`add`), or ``None``
     for a plain upstream dataset; ``side.has_depth`` makes a depth map mandatory per image.
     The directory must be new or empty.
     """
@@ -65,6 +65,7 @@ class DatasetWriter:
         self.normalisation = normalisation
         self._side = side
         self._lighting: dict[str, dict[str, Any]] = {}
+        self._groups: dict[str, str] = {}
         self._mappings: list[tuple[str, str]] = []
         self._splits: dict[str, int] = {}
         self._names: set[str] = set()
@@ -75,12 +76,14 @@ class DatasetWriter:
         return dict(self._splits)
 
     def add(self, name: str, split: str, camera: PinholeCamera, c2w_metric: np.ndarray, rgb: np.ndarray,
-            depth: np.ndarray | None = None, lighting: dict[str, Any] | None = None, original_name: str | None = None) -> None:
+            depth: np.ndarray | None = None, lighting: dict[str, Any] | None = None, original_name: str | None = None,
+            capture_group: str | None = None) -> None:
         """Write image ``name`` (file stem) of ``split``.
 
         ``c2w_metric`` (3, 4) metric DRB; ``rgb`` float (H, W, 3) in [0, 1] (undistorted);
         ``depth`` float (H, W) metres along the ray, +inf for sky; ``lighting`` a JSON-ready
-        dict stored in the side file; ``original_name`` goes to ``mappings.txt``.
+        dict and ``capture_group`` (e.g. the flight line) a name, both stored in the side file;
+        ``original_name`` goes to ``mappings.txt``.
         """
         where = f"{self.root}: image {name!r}"
         if split not in KNOWN_SPLITS:
@@ -99,8 +102,10 @@ class DatasetWriter:
         with_depth = self._side is not None and self._side.has_depth
         if (depth is not None) != with_depth:
             raise ValueError(f"{where}: depth {'required' if with_depth else 'not expected'} (side file has_depth={with_depth})")
-        if lighting is not None and self._side is None:
-            raise ValueError(f"{where}: lighting needs a side file")
+        if (lighting is not None or capture_group is not None) and self._side is None:
+            raise ValueError(f"{where}: lighting and capture groups need a side file")
+        if capture_group is not None and (not isinstance(capture_group, str) or not capture_group):
+            raise ValueError(f"{where}: capture_group must be a non-empty string, got {capture_group!r}")
         split_dir = self.root / split
         for sub in (METADATA_DIR, RGBS_DIR) + ((DEPTH_DIR,) if with_depth else ()):
             (split_dir / sub).mkdir(parents=True, exist_ok=True)
@@ -110,6 +115,8 @@ class DatasetWriter:
         torch.save(metadata_dict(camera, c2w_norm), split_dir / METADATA_DIR / f"{name}.pt")
         if lighting is not None:
             self._lighting[name] = lighting
+        if capture_group is not None:
+            self._groups[name] = capture_group
         self._mappings.append((original_name or f"{name}.png", f"{name}.pt"))
         self._names.add(name)
         self._splits[split] = self._splits.get(split, 0) + 1
@@ -121,7 +128,7 @@ class DatasetWriter:
         lines = sorted(self._mappings)
         (self.root / MAPPINGS_FILE).write_text("".join(f"{orig},{meta}\n" for orig, meta in lines))
         if self._side is not None:
-            dataclasses.replace(self._side, lighting=dict(self._lighting)).write(self.root / SIDE_FILE)
+            dataclasses.replace(self._side, lighting=dict(self._lighting), capture_groups=dict(self._groups)).write(self.root / SIDE_FILE)
         torch.save(coordinates_dict(self.normalisation), self.root / COORDINATES_FILE)
         return self.root
 

@@ -9,12 +9,12 @@ files are exactly what the onboard reader expects; the manifest is written last.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
 from latitude_edge.frames import GeoReference
 from latitude_edge.maps.checkpoint import cell_file_name, load_map_checkpoint
-from latitude_edge.maps.description import MapDescription
 from latitude_edge.maps.files import save_cell, state_bytes
 from latitude_edge.maps.manifest import CellFile, TilePackManifest, write_manifest
 from latitude_edge.maps.tiling import assign_tiles
@@ -34,8 +34,7 @@ def pack_checkpoint(checkpoint_dir: str | Path, out_dir: str | Path, tile_size_m
         raise ValueError(f"{out}: the output must be a new or empty directory")
     description, model = load_map_checkpoint(checkpoint_dir)
     if geo is not None:
-        description = MapDescription(description.normalisation, geo, description.sampling, description.layout,
-                                     description.fields, description.image_names)
+        description = dataclasses.replace(description, geo=geo)
     if description.geo is None:
         raise ValueError(f"{checkpoint_dir}: the map has no geo-reference; give one (tiles are laid out in local NED)")
     assign_tiles(description, tile_size_m)  # checks the tile size before anything is written

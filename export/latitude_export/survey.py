@@ -114,7 +114,9 @@ PRESETS: dict[str, FlightPreset] = {
 @dataclass(frozen=True, eq=False)
 class Shot:
     """One planned image: file ``name`` (stem), ``split``, metric DRB ``c2w`` (3, 4),
-    ``lighting``, ``tilt_deg`` off nadir and a descriptive ``original_name``."""
+    ``lighting``, ``tilt_deg`` off nadir, a descriptive ``original_name`` and the
+    ``capture_group`` it was taken in (the flight line, which shares one lighting; ``None``
+    for a video)."""
 
     name: str
     split: str
@@ -122,6 +124,7 @@ class Shot:
     lighting: Lighting
     tilt_deg: float
     original_name: str
+    capture_group: str | None = None
 
 
 @dataclass(frozen=True)
@@ -180,7 +183,8 @@ def plan_survey(city: City, preset: FlightPreset, seed: int) -> list[Shot]:
             tilt, mode = math.radians(rng.uniform(*preset.oblique_tilt_deg)), "oblique"
             heading = _toward_city(pos, alt, tilt, rng.uniform(0, 2 * math.pi), city.extent_m)
         shots.append(Shot(f"{i:06d}", "val" if i in val else "train", _pose(rng, pos, alt, heading, tilt), lighting,
-                          math.degrees(tilt), f"survey_alt{alt:03.0f}_line{line:02d}_shot{k:03d}_{mode}.png"))
+                          math.degrees(tilt), f"survey_alt{alt:03.0f}_line{line:02d}_shot{k:03d}_{mode}.png",
+                          _line_group(alt, line)))
     return _lifted(city, shots)
 
 
@@ -198,7 +202,7 @@ def plan_test_flight(city: City, preset: FlightPreset, seed: int) -> list[Shot]:
         tilt = math.radians(rng.uniform(*preset.test_tilt_deg))
         heading = _toward_city(pos, alt, tilt, travel + math.radians(rng.normal(0.0, 20.0)), city.extent_m)
         shots.append(Shot(f"{i:06d}", "test", _pose(rng, pos, alt, heading, tilt), lighting, math.degrees(tilt),
-                          f"test_alt{alt:03.0f}_line{line:02d}_shot{k:03d}.png"))
+                          f"test_alt{alt:03.0f}_line{line:02d}_shot{k:03d}.png", _line_group(alt, line)))
     return _lifted(city, shots)
 
 
@@ -282,6 +286,11 @@ def _pose(rng: np.random.Generator, pos: np.ndarray, alt: float, heading: float,
     jitter = so3_exp(torch.tensor([0.0, w[0], w[1]], dtype=torch.float64)).numpy()  # about horizontal world axes
     t = np.array([-alt, pos[0], pos[1]]) + rng.normal(0.0, POSITION_SIGMA_M, 3)
     return np.concatenate([jitter @ camera_rotation(heading, tilt), t[:, None]], axis=1)
+
+
+def _line_group(altitude_m: float, line: int) -> str:
+    """Capture-group name of flight line ``line`` of the layer at ``altitude_m``."""
+    return f"alt{altitude_m:03.0f}_line{line:02d}"
 
 
 def _lifted(city: City, shots: list[Shot]) -> list[Shot]:

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         description, renderer = load_map(args.map)
     except ValueError as e:
         raise UserError(str(e)) from None
-    count = len(description.image_names)
+    count = len(description.appearance_names)
     if not 0 <= args.appearance < count:
         raise UserError(f"--appearance: expected an index in 0..{count - 1} (the map has {count} appearance embeddings), got {args.appearance}")
     rgb, depth_m = renderer.render_image(camera, c2w, args.appearance)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import zipfile
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,8 +34,9 @@ class ImageRecord:
     """One image of a dataset.
 
     ``name``: file stem (``000123``); ``appearance_index``: row of the appearance embedding,
-    i.e. the position of the metadata file name in the name-sorted union of train and val
-    (upstream §2.4), ``None`` for other splits (``test``). ``c2w_normalised``: (3, 4) float64,
+    ``None`` for other splits (``test``): per image, the position of the metadata file name in
+    the name-sorted union of train and val (upstream §2.4); per capture group, the position of
+    the image's group in the sorted group names (:func:`load_dataset`). ``c2w_normalised``: (3, 4) float64,
     normalised DRB as stored. ``depth_path``/``mask_path``/``lighting``/``original_name``:
     ``None`` when the dataset has no such data.
     """
@@ -61,15 +62,25 @@ class ImageRecord:
 @dataclass(frozen=True, eq=False)
 class Dataset:
     """A loaded dataset: normalisation, records (in the order of the requested splits, each
-    name-sorted), the appearance-table size (train + val images on disk, whichever splits were
-    loaded) and the optional side file."""
+    name-sorted), the optional side file and the appearance table's rows.
+
+    ``appearance_names[k]`` names row ``k``: a train or val image's file stem on disk (whichever
+    splits were loaded), or a capture group when the dataset was loaded with
+    ``appearance_groups`` (then also kept here, image stem -> group, for the map to record).
+    """
 
     root: Path
     normalisation: Normalisation
     records: tuple[ImageRecord, ...]
-    appearance_count: int
+    appearance_names: tuple[str, ...]
     side: SideInfo | None = None
     resize_mismatched: bool = False
+    appearance_groups: Mapping[str, str] | None = None
+
+    @property
+    def appearance_count(self) -> int:
+        """Rows of the appearance table (images, or capture groups)."""
+        return len(self.appearance_names)
 
     def __len__(self) -> int:
         return len(self.records)
@@ -138,11 +149,16 @@ class Dataset:
         return mask.numpy()
 
 
-def load_dataset(root: Path, splits: Sequence[str] = APPEARANCE_SPLITS, resize_mismatched: bool = False) -> Dataset:
+def load_dataset(root: Path, splits: Sequence[str] = APPEARANCE_SPLITS, resize_mismatched: bool = False,
+                 appearance_groups: Mapping[str, str] | None = None) -> Dataset:
     """Read the dataset at ``root`` (upstream layout, see :mod:`.layout`), loading ``splits``.
 
     Appearance indices always count train and val together, even when only one is loaded;
     loading ``train`` or ``val`` therefore needs both ``train/metadata`` and ``val/metadata``.
+    By default each of those images has its own row (upstream); ``appearance_groups`` (image
+    stem -> capture-group name, e.g. :attr:`SideInfo.capture_groups`) gives each group one row
+    instead, shared by the images taken under one lighting (one survey line), so that every row
+    is fitted to many views; an image it lacks raises :class:`DatasetError` naming it.
     Image sizes are checked against the metadata H x W from the file headers (refused with
     :class:`DatasetError`, unless ``resize_mismatched``). Side data (depth, lighting,
     geo-reference) is read from ``latitude.json`` when present and is ``None`` otherwise.
@@ -155,7 +171,7 @@ def load_dataset(root: Path, splits: Sequence[str] = APPEARANCE_SPLITS, resize_m
         raise DatasetError(f"{root}: dataset directory not found")
     normalisation = parse_coordinates(load_pt(root / COORDINATES_FILE, str(root / COORDINATES_FILE)), str(root / COORDINATES_FILE))
     side = SideInfo.read(root / SIDE_FILE) if (root / SIDE_FILE).is_file() else None
-    appearance = _appearance_indices(root, need_both=any(s in APPEARANCE_SPLITS for s in splits))
+    appearance, names = _appearance_indices(root, any(s in APPEARANCE_SPLITS for s in splits), appearance_groups)
     originals = _read_mappings(root / MAPPINGS_FILE)
     records = []
     for split in splits:
@@ -172,7 +188,9 @@ def load_dataset(root: Path, splits: Sequence[str] = APPEARANCE_SPLITS, resize_m
                 depth_path=_depth_path(root, split, stem, camera, side), mask_path=mask_path if mask_path.is_file() else None,
                 lighting=None if side is None else side.lighting.get(stem), original_name=originals.get(meta_path.name),
             ))
-    return Dataset(root, normalisation, tuple(records), len(appearance), side, resize_mismatched)
+    groups = None if appearance_groups is None else {n: appearance_groups[n] for n in names}
+    return Dataset(root, normalisation, tuple(records), tuple(names if groups is None else sorted(set(groups.values()))), side,
+                   resize_mismatched, groups)
 
 
 def _size_message(path: Path, size: tuple[int, int], width: int, height: int) -> str:
@@ -186,16 +204,29 @@ def _metadata_dir(root: Path, split: str) -> Path:
     return meta
 
 
-def _appearance_indices(root: Path, need_both: bool) -> dict[str, int]:
-    """Metadata file name -> position in the name-sorted union of train and val (upstream §2.4)."""
-    names: list[str] = []
+def _appearance_indices(root: Path, need_both: bool, groups: Mapping[str, str] | None) -> tuple[dict[str, int], list[str]]:
+    """Metadata file name -> appearance row, and the name-sorted stems of the train and val images.
+
+    The row is the file's position in the name-sorted union of train and val (upstream §2.4),
+    or with ``groups`` (stem -> group) the position of its group among the sorted group names.
+    """
+    files: list[str] = []
     for split in APPEARANCE_SPLITS:
         if need_both or (root / split / METADATA_DIR).is_dir():
-            names.extend(p.name for p in _metadata_dir(root, split).glob("*.pt"))
-    dupes = sorted(n for n, c in Counter(names).items() if c > 1)
+            files.extend(p.name for p in _metadata_dir(root, split).glob("*.pt"))
+    dupes = sorted(n for n, c in Counter(files).items() if c > 1)
     if dupes:
         raise DatasetError(f"{root}: metadata file(s) {dupes[:5]} appear in both train and val; names must be unique")
-    return {n: i for i, n in enumerate(sorted(names))}
+    files.sort()
+    stems = [Path(n).stem for n in files]
+    if groups is None:
+        return {n: i for i, n in enumerate(files)}, stems
+    missing = [s for s in stems if not isinstance(groups.get(s), str) or not groups.get(s)]
+    if missing:
+        raise DatasetError(f"{root}: appearance groups name no capture group for image(s) {missing[:5]}"
+                           f"{' ...' if len(missing) > 5 else ''} (every train and val image needs one)")
+    rows = {g: i for i, g in enumerate(sorted({groups[s] for s in stems}))}
+    return {n: rows[groups[s]] for n, s in zip(files, stems)}, stems
 
 
 def _pair_files(root: Path, split: str) -> list[tuple[str, Path, Path]]:

@@ -9,8 +9,9 @@ JSON object, format version 1::
       "city": {"seed": int, "preset": str} | null,      # the synthetic city it shows
       "ray_altitude_range_m": [top, ground] | null,     # metric DRB down-coordinates, top < ground
       "depth": {...DEPTH_DEFINITION...} | null,         # present: every image has a depth file
-      "lighting": {stem: Lighting.to_dict(), ...}       # per image, may be empty
-    }
+      "lighting": {stem: Lighting.to_dict(), ...},      # per image, may be empty
+      "capture_groups": {stem: str, ...}                # optional: the flight line (or other
+    }                                                   #   capture under one lighting) per image
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ class SideInfo:
     ray_altitude_range_m: tuple[float, float] | None = None
     has_depth: bool = False
     lighting: dict[str, dict[str, Any]] = field(default_factory=dict)
+    capture_groups: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -72,6 +74,7 @@ class SideInfo:
             "ray_altitude_range_m": None if self.ray_altitude_range_m is None else list(self.ray_altitude_range_m),
             "depth": dict(DEPTH_DEFINITION) if self.has_depth else None,
             "lighting": {k: self.lighting[k] for k in sorted(self.lighting)},
+            "capture_groups": {k: self.capture_groups[k] for k in sorted(self.capture_groups)},
         }
 
     @classmethod
@@ -88,6 +91,9 @@ class SideInfo:
             lighting = d.get("lighting") or {}
             if not isinstance(lighting, dict) or not all(isinstance(v, dict) for v in lighting.values()):
                 raise ValueError("lighting: expected an object {stem: {...}}")
+            groups = d.get("capture_groups") or {}
+            if not isinstance(groups, dict) or not all(isinstance(v, str) and v for v in groups.values()):
+                raise ValueError("capture_groups: expected an object {stem: non-empty group name}")
             if city is not None and not isinstance(city, dict):
                 raise ValueError("city: expected an object {seed, preset} or null")
             return cls(
@@ -98,6 +104,7 @@ class SideInfo:
                 ray_altitude_range_m=d.get("ray_altitude_range_m"),
                 has_depth=d.get("depth") is not None,
                 lighting=dict(lighting),
+                capture_groups=dict(groups),
             )
         except KeyError as e:
             raise DatasetError(f"{where}: missing key {e.args[0]!r}") from None

@@ -15,7 +15,7 @@ from typing import Any
 from ..frames import GeoReference, Normalisation
 from ..nerf.config import CellLayout, FieldConfig, SamplingConfig
 
-_KEYS = ("normalisation", "geo_reference", "sampling", "layout", "fields", "image_names")
+_KEYS = ("normalisation", "geo_reference", "sampling", "layout", "fields", "appearance_names")
 
 
 @dataclass(frozen=True)
@@ -23,8 +23,11 @@ class MapDescription:
     """Everything needed to rebuild and render a map except the cell weights.
 
     ``fields[i]`` is the architecture of cell ``i`` (centroid ``layout.centroids[i]``);
-    ``image_names[k]`` names appearance-embedding row ``k`` (upstream: the name-sorted union of
-    train and val images), so every cell's ``appearance_count`` equals ``len(image_names)``.
+    ``appearance_names[k]`` names appearance-embedding row ``k``, so every cell's
+    ``appearance_count`` equals ``len(appearance_names)``. Without ``appearance_groups`` a row is
+    one image (upstream: the name-sorted union of train and val image stems); with it (training
+    image stem -> capture group) a row is one capture group, and ``appearance_names`` are the
+    sorted group names.
     """
 
     normalisation: Normalisation
@@ -32,19 +35,26 @@ class MapDescription:
     sampling: SamplingConfig
     layout: CellLayout
     fields: list[FieldConfig] = field(default_factory=list)
-    image_names: list[str] = field(default_factory=list)
+    appearance_names: list[str] = field(default_factory=list)
+    appearance_groups: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "fields", list(self.fields))
-        object.__setattr__(self, "image_names", list(self.image_names))
+        object.__setattr__(self, "appearance_names", list(self.appearance_names))
+        object.__setattr__(self, "appearance_groups", dict(self.appearance_groups))
         if len(self.fields) != self.layout.cell_count:
             raise ValueError(f"fields: expected one field config per cell ({self.layout.cell_count}), got {len(self.fields)}")
-        if not all(isinstance(n, str) for n in self.image_names):
-            raise ValueError("image_names: expected a list of strings")
+        if not all(isinstance(n, str) for n in self.appearance_names):
+            raise ValueError("appearance_names: expected a list of strings")
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in self.appearance_groups.items()):
+            raise ValueError("appearance_groups: expected an object {image stem: group name}")
+        if self.appearance_groups and sorted(set(self.appearance_groups.values())) != self.appearance_names:
+            raise ValueError(f"appearance_groups: its {len(set(self.appearance_groups.values()))} groups are not the "
+                             f"{len(self.appearance_names)} sorted appearance_names")
         for i, f in enumerate(self.fields):
-            if f.appearance_count != len(self.image_names):
+            if f.appearance_count != len(self.appearance_names):
                 raise ValueError(
-                    f"fields[{i}].appearance_count: {f.appearance_count} does not match the {len(self.image_names)} image_names"
+                    f"fields[{i}].appearance_count: {f.appearance_count} does not match the {len(self.appearance_names)} appearance_names"
                 )
 
     @property
@@ -63,7 +73,8 @@ class MapDescription:
         if not ids or len(set(ids)) != len(ids) or not all(0 <= c < self.cell_count for c in ids):
             raise ValueError(f"cells: expected distinct indices in 0..{self.cell_count - 1}, got {list(cells)}")
         layout = CellLayout(self.layout.centroids[ids], (1, len(ids)), self.layout.boundary_margin, self.layout.cluster_2d)
-        return MapDescription(self.normalisation, self.geo, self.sampling, layout, [self.fields[c] for c in ids], self.image_names)
+        return MapDescription(self.normalisation, self.geo, self.sampling, layout, [self.fields[c] for c in ids],
+                              self.appearance_names, self.appearance_groups)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -73,12 +84,14 @@ class MapDescription:
             "sampling": self.sampling.to_dict(),
             "layout": self.layout.to_dict(),
             "fields": [f.to_dict() for f in self.fields],
-            "image_names": list(self.image_names),
+            "appearance_names": list(self.appearance_names),
+            "appearance_groups": {k: self.appearance_groups[k] for k in sorted(self.appearance_groups)},
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "map") -> "MapDescription":
-        """Inverse of :meth:`to_dict`; raises ``ValueError`` naming ``where`` and the bad key."""
+        """Inverse of :meth:`to_dict` (``appearance_groups`` may be absent: one row per image);
+        raises ``ValueError`` naming ``where`` and the bad key."""
         if not isinstance(d, dict):
             raise ValueError(f"{where}: expected an object, got {type(d).__name__}")
         missing = [k for k in _KEYS if k not in d]
@@ -86,8 +99,11 @@ class MapDescription:
             raise ValueError(f"{where}: missing key(s) {missing}")
         if not isinstance(d["fields"], list):
             raise ValueError(f"{where}.fields: expected a list of field configs")
-        if not isinstance(d["image_names"], list):
-            raise ValueError(f"{where}.image_names: expected a list of strings")
+        if not isinstance(d["appearance_names"], list):
+            raise ValueError(f"{where}.appearance_names: expected a list of strings")
+        groups = d.get("appearance_groups", {})
+        if not isinstance(groups, dict):
+            raise ValueError(f"{where}.appearance_groups: expected an object {{image stem: group name}}")
         geo = d["geo_reference"]
         try:
             return cls(
@@ -96,7 +112,8 @@ class MapDescription:
                 SamplingConfig.from_dict(d["sampling"], f"{where}.sampling"),
                 CellLayout.from_dict(d["layout"], f"{where}.layout"),
                 [FieldConfig.from_dict(f, f"{where}.fields[{i}]") for i, f in enumerate(d["fields"])],
-                d["image_names"],
+                d["appearance_names"],
+                groups,
             )
         except (TypeError, ValueError) as e:
             message = str(e)

@@ -20,7 +20,10 @@ leaves every weights file and hash unchanged. A tile is loaded by loading its ce
     sampling                        SamplingConfig.to_dict() (normalised units)
     layout                          {"grid_dim", "boundary_margin", "cluster_2d"} (centroids per cell)
     tile_size_m                     side of the square tiles, metres
-    appearance_names                image name of each appearance-embedding row
+    appearance_names                what each appearance-embedding row stands for: an image stem,
+                                    or a capture group when appearance_groups is not empty
+    appearance_groups               {image stem: capture group} of the training images (optional;
+                                    empty or absent: one row per image)
     tiles[]                         {"id", "index": [i_north, j_east], "bounds_ned_m", "cells", "bytes"}
     cells[]                         {"index", "tile", "centroid_normalised", "centroid_ned_m",
                                      "bounds_ned_m", "field", "appearance_count",
@@ -116,7 +119,8 @@ class TilePackManifest:
             "sampling": d.sampling.to_dict(),
             "layout": {k: v for k, v in d.layout.to_dict().items() if k != "centroids"},
             "tile_size_m": self.tile_size_m,
-            "appearance_names": list(d.image_names),
+            "appearance_names": list(d.appearance_names),
+            "appearance_groups": {k: d.appearance_groups[k] for k in sorted(d.appearance_groups)},
             "tiles": [
                 {"id": t, "index": list(self.tile_index[t]), "bounds_ned_m": self.tile_bounds(t).to_dict(),
                  "cells": cells, "bytes": self.tile_bytes(t)}
@@ -166,7 +170,8 @@ class TilePackManifest:
                            "boundary_margin": _key(layout, "boundary_margin", (int, float), source, "layout"),
                            "cluster_2d": _key(layout, "cluster_2d", bool, source, "layout")},
                 "fields": fields,
-                "image_names": _key(doc, "appearance_names", list, source),
+                "appearance_names": _key(doc, "appearance_names", list, source),
+                "appearance_groups": doc.get("appearance_groups", {}),
             }, "manifest")
             manifest = cls(description, float(tile_size), cell_files)
         except TilePackError:

@@ -147,7 +147,8 @@ def synthesise(seed: int, preset: str, out: Path, kind: str = "survey", like: Pa
         rgb, depth = render_rgbd(city, camera, shot.c2w, shot.lighting, supersample=supersample)
         max_depth = max(max_depth, float(depth[np.isfinite(depth)].max(initial=0.0)))
         try:
-            writer.add(shot.name, shot.split, camera, shot.c2w, rgb, depth, shot.lighting.to_dict(), shot.original_name)
+            writer.add(shot.name, shot.split, camera, shot.c2w, rgb, depth, shot.lighting.to_dict(), shot.original_name,
+                       shot.capture_group)
         except ValueError as e:
             raise UserError(str(e)) from None
         bar.update(i + 1)

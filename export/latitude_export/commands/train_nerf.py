@@ -13,7 +13,9 @@ import numpy as np
 import torch
 
 from latitude_edge.cli_common import UserError
-from latitude_edge.dataset import DatasetError, load_dataset
+from latitude_edge.dataset import Dataset, DatasetError, load_dataset
+from latitude_edge.dataset.layout import SIDE_FILE
+from latitude_edge.dataset.side_file import SideInfo
 from latitude_edge.maps.checkpoint import load_map_checkpoint
 from latitude_edge.maps.description import MapDescription
 from latitude_edge.nerf.config import FieldConfig, SamplingConfig
@@ -22,7 +24,7 @@ from latitude_edge.nerf.renderer import MapRenderer
 
 from ..nerf_training.evaluation import evaluate_views
 from ..nerf_training.grid import cell_boxes, grid_layout
-from ..nerf_training.init_map import appearance_rows, check_map_fits, load_init_map
+from ..nerf_training.init_map import check_map_fits, load_init_map
 from ..nerf_training.report import write_report
 from ..nerf_training.trainer import TrainSettings, train_cells
 
@@ -30,6 +32,8 @@ HELP = "Train Mega-NeRF cells on a dataset in the upstream layout (resumable; wr
 
 #: Samples per ray (coarse, fine) of each profile; the paper's are upstream's defaults.
 PROFILE_SAMPLES = {"paper": (256, 512), "edge": (64, 64), "edge-grid": (64, 64)}
+#: Choices of --appearance.
+APPEARANCE_ROWS = ("image", "capture-group")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -38,8 +42,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init-from", type=Path, metavar="MAP",
                    help="start from this map's weights (a map checkpoint or a tile pack built on the same dataset) and keep "
                         "its layout, fields and sampling (e.g. a fine-tune with --band-truncation); excludes --grid, "
-                        "--profile, --samples, --altitude-range and --boundary-margin")
+                        "--profile, --samples, --altitude-range, --boundary-margin, --appearance and --capture-groups")
     p.add_argument("--profile", choices=sorted(PROFILE_SAMPLES), default=None, help="architecture and sampling profile (default: edge; edge-grid adds a hash grid per cell, not upstream)")
+    p.add_argument("--appearance", choices=APPEARANCE_ROWS, default=None,
+                   help="appearance-embedding rows: one per image (default, upstream) or one per capture group, the "
+                        "images taken under one lighting (a survey line; from --capture-groups, else the dataset's "
+                        f"{SIDE_FILE}), so that each row is fitted to many views")
+    p.add_argument("--capture-groups", type=Path, default=None, metavar="FILE.json",
+                   help="with --appearance capture-group: a JSON object {image stem: group name} naming the group of "
+                        "every train and val image (for datasets without our side file)")
     p.add_argument("--out", type=Path, required=True, help="output map checkpoint directory (resumes if it holds a run)")
     p.add_argument("--iterations", type=int, default=TrainSettings.iterations, help="training steps per cell")
     p.add_argument("--batch-rays", type=int, default=TrainSettings.batch_rays, help="rays per step")
@@ -93,11 +104,16 @@ def run(args: argparse.Namespace) -> int:
     print(f"field precision: {precision}", file=sys.stderr)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    try:
-        dataset = load_dataset(args.data)
-    except DatasetError as e:
-        raise UserError(str(e)) from None
-    description = _init_description(args, dataset) if args.init_from is not None else _describe(args, dataset)
+    if args.init_from is not None:
+        description = _init_description(args)
+        dataset = _load(args.data, description.appearance_groups or None)
+        try:
+            check_map_fits(description, dataset, args.init_from)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+    else:
+        dataset = _load(args.data, _appearance_groups(args))
+        description = _describe(args, dataset)
     has_depth = any(r.depth_path is not None for r in dataset.records)
     depth_weight = args.depth_weight if args.depth_weight is not None else (0.01 if has_depth else 0.0)
     settings = TrainSettings(iterations=args.iterations, batch_rays=args.batch_rays, lr=args.lr, depth_weight=depth_weight,
@@ -125,34 +141,66 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _init_description(args: argparse.Namespace, dataset) -> MapDescription:
-    """The description of the ``--init-from`` map, checked against the dataset and the options."""
+def _load(root: Path, groups: dict[str, str] | None) -> Dataset:
+    try:
+        return load_dataset(root, appearance_groups=groups)
+    except DatasetError as e:
+        raise UserError(str(e)) from None
+
+
+def _appearance_groups(args: argparse.Namespace) -> dict[str, str] | None:
+    """Image stem -> capture group for ``--appearance capture-group``, ``None`` for one row per image."""
+    if args.appearance != "capture-group":
+        if args.capture_groups is not None:
+            raise UserError("--capture-groups: only used with --appearance capture-group")
+        return None
+    if args.capture_groups is None:
+        side = args.data / SIDE_FILE
+        try:
+            groups = SideInfo.read(side).capture_groups if side.is_file() else {}
+        except DatasetError as e:
+            raise UserError(str(e)) from None
+        if not groups:
+            raise UserError(f"{side}: no capture_groups to take the appearance rows from; pass --capture-groups FILE.json")
+        return groups
+    try:
+        groups = json.loads(args.capture_groups.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise UserError(f"{args.capture_groups}: expected a readable JSON file ({e})") from None
+    if not isinstance(groups, dict) or not all(isinstance(v, str) and v for v in groups.values()):
+        raise UserError(f"{args.capture_groups}: expected a JSON object {{image stem: non-empty group name}}")
+    return groups
+
+
+def _init_description(args: argparse.Namespace) -> MapDescription:
+    """The description of the ``--init-from`` map, checked against the options."""
     given = [flag for flag, value in (("--grid", args.grid), ("--profile", args.profile), ("--samples", args.samples),
-                                      ("--altitude-range", args.altitude_range), ("--boundary-margin", args.boundary_margin))
+                                      ("--altitude-range", args.altitude_range), ("--boundary-margin", args.boundary_margin),
+                                      ("--appearance", args.appearance), ("--capture-groups", args.capture_groups))
              if value is not None]
     if given:
-        raise UserError(f"--init-from keeps the map's layout, fields and sampling: drop {', '.join(given)}")
+        raise UserError(f"--init-from keeps the map's layout, fields, sampling and appearance rows: drop {', '.join(given)}")
     try:
         description, _ = load_init_map(args.init_from)
-        check_map_fits(description, dataset, args.init_from)
     except ValueError as e:  # MapFileError / TilePackError name the file
         raise UserError(str(e)) from None
     return description
 
 
-def _describe(args: argparse.Namespace, dataset) -> MapDescription:
+def _describe(args: argparse.Namespace, dataset: Dataset) -> MapDescription:
     if args.grid is None:
         raise UserError("--grid GX GY is required (unless --init-from MAP)")
     return describe_map(dataset, tuple(args.grid), args.profile or "edge", args.samples, args.altitude_range,
                         args.boundary_margin)
 
 
-def describe_map(dataset, grid: tuple[int, int], profile: str = "edge", samples: Sequence[int] | None = None,
+def describe_map(dataset: Dataset, grid: tuple[int, int], profile: str = "edge", samples: Sequence[int] | None = None,
                  altitude_range: Sequence[float] | None = None, boundary_margin: float | None = None) -> MapDescription:
     """A fresh map's description for ``dataset`` (cells on a ``grid`` GX x GY, profile ``paper``,
     ``edge`` or ``edge-grid``): ``samples`` (coarse, fine) per ray (``None``: the profile's),
     ``altitude_range`` (top, ground) metric DRB down (``None``: the dataset's side file),
-    ``boundary_margin`` of the cell routing (``None``: upstream's 1.15)."""
+    ``boundary_margin`` of the cell routing (``None``: upstream's 1.15). The appearance rows are
+    the dataset's (per image, or per capture group when it was loaded with ``appearance_groups``)."""
     norm = dataset.normalisation
     altitude = altitude_range if altitude_range is not None else dataset.ray_altitude_range_m
     if altitude is None:
@@ -162,11 +210,11 @@ def describe_map(dataset, grid: tuple[int, int], profile: str = "edge", samples:
                               altitude_range=(norm.altitude_to_normalised(altitude[0]), norm.altitude_to_normalised(altitude[1])))
     positions = np.stack([r.c2w_normalised[:, 3] for r in dataset.records])
     layout = grid_layout(positions, tuple(grid), 1.15 if boundary_margin is None else boundary_margin)
-    names = appearance_rows(dataset)
     if profile == "edge-grid":  # each cell's hash grid covers its own box
         fields = [FieldConfig.edge_grid(dataset.appearance_count, lo, hi)
                   for lo, hi in cell_boxes(positions, tuple(grid), sampling.altitude_range)]
     else:
         make = FieldConfig.paper if profile == "paper" else FieldConfig.edge
         fields = [make(dataset.appearance_count)] * layout.cell_count
-    return MapDescription(norm, dataset.geo_reference, sampling, layout, fields, names)
+    return MapDescription(norm, dataset.geo_reference, sampling, layout, fields, list(dataset.appearance_names),
+                          dict(dataset.appearance_groups or {}))

@@ -12,7 +12,9 @@ import torch
 
 from latitude_edge.cli_common import UserError, size_argument
 from latitude_edge.dataset.reader import ImageRecord, load_dataset
+from latitude_edge.maps.description import MapDescription
 from latitude_edge.maps.tile_pack import load_map
+from latitude_edge.nerf.renderer import MapRenderer
 
 from ..regressor.augmentation import AugmentationConfig, Synthesiser, camera_at_size
 from ..regressor.backbones import NORMS
@@ -79,8 +81,10 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     progress = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
     try:
-        dataset = load_dataset(args.data)
-    except ValueError as e:
+        loaded_map = None if aug_cfg is None else load_map(args.map)
+        # a map with one appearance row per capture group indexes the dataset by its groups
+        dataset = load_dataset(args.data, appearance_groups=None if loaded_map is None else loaded_map[0].appearance_groups or None)
+    except ValueError as e:  # TilePackError / DatasetError name the file
         raise UserError(str(e)) from None
     train_records, val_records = dataset.split("train"), dataset.split("val")
     if not train_records:
@@ -95,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         val = load_pose_images(dataset, val_records, height, width, progress) if val_records else None
     except ValueError as e:  # DatasetError names the image file
         raise UserError(str(e)) from None
-    synthesiser = None if aug_cfg is None else _synthesiser(args.map, aug_cfg, train_records, height, width, args.seed)
+    synthesiser = None if loaded_map is None else _synthesiser(args.map, loaded_map, aug_cfg, train_records, height, width, args.seed)
     roll = _roll(args.roll_deg, train_records, height, width) if args.roll_deg else None
     torch.manual_seed(args.seed)
     try:
@@ -119,10 +123,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _synthesiser(map_dir: Path, config: AugmentationConfig, records: Sequence[ImageRecord], height: int, width: int, seed: int) -> Synthesiser:
+def _synthesiser(map_dir: Path, loaded_map: tuple[MapDescription, MapRenderer], config: AugmentationConfig,
+                 records: Sequence[ImageRecord], height: int, width: int, seed: int) -> Synthesiser:
+    description, renderer = loaded_map
     try:
-        description, renderer = load_map(map_dir)
-        check_appearance_rows(description.image_names, records, str(map_dir))
+        check_appearance_rows(description, records, str(map_dir))
         c2w = torch.stack([torch.as_tensor(r.c2w_metric) for r in records])
         return Synthesiser(config, MapViewRenderer(renderer), c2w, [r.camera for r in records],
                            [r.appearance_index for r in records], height, width, seed + 1)

@@ -39,24 +39,21 @@ def load_init_map(path: Path) -> tuple[MapDescription, MegaNeRF]:
 
 def check_map_fits(description: MapDescription, dataset: Dataset, path: Path) -> None:
     """Raise ``ValueError`` naming ``path`` unless the map at ``path`` (its ``description``) was
-    built for ``dataset``: same normalisation and the dataset's images as its appearance rows."""
+    built for ``dataset``: same normalisation, and the dataset's appearance rows (images or capture
+    groups, see :func:`~latitude_edge.dataset.load_dataset`) as its own."""
     norm, ours = description.normalisation, dataset.normalisation
     if not (np.allclose(norm.origin_drb, ours.origin_drb, rtol=0, atol=1e-6)
             and abs(norm.pose_scale_factor - ours.pose_scale_factor) <= 1e-9 * ours.pose_scale_factor):
         raise ValueError(f"{path}: the map's normalisation (origin {list(norm.origin_drb)}, scale {norm.pose_scale_factor}) "
                          f"is not the dataset's (origin {list(ours.origin_drb)}, scale {ours.pose_scale_factor})")
-    names = appearance_rows(dataset)
-    if names != description.image_names:
-        first = next((k for k, (a, b) in enumerate(zip(names, description.image_names)) if a != b),
-                     min(len(names), len(description.image_names)))
-        raise ValueError(f"{path}: the map's {len(description.image_names)} appearance rows are not the dataset's "
-                         f"{len(names)} images (they first differ at row {first})")
-
-
-def appearance_rows(dataset: Dataset) -> list[str]:
-    """The image names of a map's appearance rows for ``dataset``, in embedding-row order."""
-    return [r.name for r in sorted((r for r in dataset.records if r.appearance_index is not None),
-                                   key=lambda r: r.appearance_index)]
+    names = list(dataset.appearance_names)
+    if names != description.appearance_names:
+        first = next((k for k, (a, b) in enumerate(zip(names, description.appearance_names)) if a != b),
+                     min(len(names), len(description.appearance_names)))
+        raise ValueError(f"{path}: the map's {len(description.appearance_names)} appearance rows are not the dataset's "
+                         f"{len(names)} (they first differ at row {first})")
+    if dict(dataset.appearance_groups or {}) != description.appearance_groups:
+        raise ValueError(f"{path}: the map's appearance groups are not the dataset's (load it with the map's appearance_groups)")
 
 
 def init_cell(path: Path, description: MapDescription, c: int) -> MegaNeRFField:

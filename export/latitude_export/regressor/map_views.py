@@ -1,7 +1,7 @@
 """The Mega-NeRF map as the :class:`~.augmentation.ViewRenderer` of regressor augmentation.
 
 Every cell of a Mega-NeRF has its own appearance table (``embedding_a``, rows = the map's
-``image_names``), while :meth:`MapRenderer.render_image` takes one float vector for all cells.
+``appearance_names``), while :meth:`MapRenderer.render_image` takes one float vector for all cells.
 The interpolated vector ``(1 - w) E[i] + w E[j]`` is therefore built from the table of the cell
 nearest (horizontally) to the view's position; at cell boundaries the neighbouring cells see
 that cell's vector. Maps without appearance (``appearance_dim == 0``) get row ``i``.
@@ -17,6 +17,7 @@ import torch
 
 from latitude_edge.camera import PinholeCamera
 from latitude_edge.dataset.reader import ImageRecord
+from latitude_edge.maps.description import MapDescription
 from latitude_edge.nerf.renderer import MapRenderer
 
 from .augmentation import mix_appearance
@@ -40,12 +41,16 @@ class MapViewRenderer:
         return rgb
 
 
-def check_appearance_rows(image_names: Sequence[str], records: Sequence[ImageRecord], where: str) -> None:
-    """Check that each record's ``appearance_index`` names the same image in the map
-    (``image_names``, matched by file stem); raise ``ValueError`` naming ``where`` otherwise."""
+def check_appearance_rows(description: MapDescription, records: Sequence[ImageRecord], where: str) -> None:
+    """Check that each record's ``appearance_index`` is its row in the map: the row named after the
+    image (by file stem) or, in a map with ``appearance_groups``, after the image's capture group
+    (load the dataset with the map's groups); raise ``ValueError`` naming ``where`` otherwise."""
+    names, groups = description.appearance_names, description.appearance_groups
     for r in records:
         k = r.appearance_index
-        if k is None or not 0 <= k < len(image_names) or PurePath(image_names[k]).stem != r.name:
-            got = image_names[k] if k is not None and 0 <= k < len(image_names) else "nothing"
-            raise ValueError(f"{where}: appearance row {k} of training image {r.name!r} is {got!r} in the map; "
-                             "the map was not trained on this dataset")
+        row = None if k is None or not 0 <= k < len(names) else names[k] if groups else PurePath(names[k]).stem
+        expected = groups.get(r.name) if groups else r.name
+        if row is None or row != expected:
+            what = f"capture group {expected!r}" if groups else "the image"
+            raise ValueError(f"{where}: appearance row {k} of training image {r.name!r} ({what}) is "
+                             f"{'nothing' if row is None else repr(names[k])} in the map; the map was not trained on this dataset")
