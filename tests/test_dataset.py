@@ -145,7 +145,7 @@ def test_malformed_capture_groups_are_refused(tmp_path):
     side = json.loads((tmp_path / "latitude.json").read_text())
     side["capture_groups"] = {"a": ""}
     (tmp_path / "latitude.json").write_text(json.dumps(side))
-    with pytest.raises(DatasetError, match="latitude.json: capture_groups: expected an object"):
+    with pytest.raises(DatasetError, match=r"latitude.json: capture_groups: expected an object \{image stem: non-empty group name\}"):
         load_dataset(tmp_path)
     with pytest.raises(ValueError, match="capture_group must be a non-empty string"):
         DatasetWriter(tmp_path / "new", normalisation_for_poses(_poses(1)), SideInfo()).add(

@@ -260,4 +260,4 @@ def test_capture_groups_from_a_file_and_their_errors(small_survey, tmp_path, cap
     assert "appearance groups name no capture group for image(s) ['000001'" in capsys.readouterr().err
     (tmp_path / "g.json").write_text("[1]")
     assert export_main(args + ["--appearance", "capture-group", "--capture-groups", str(tmp_path / "g.json")]) == 2
-    assert "g.json: expected a JSON object {image stem: non-empty group name}" in capsys.readouterr().err
+    assert "g.json: expected an object {image stem: non-empty group name}" in capsys.readouterr().err

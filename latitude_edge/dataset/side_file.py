@@ -39,6 +39,13 @@ DEPTH_DEFINITION: dict[str, str] = {
 }
 
 
+def capture_groups(value: Any, where: str) -> dict[str, str]:
+    """``value`` checked as capture groups {image stem: non-empty group name}; ``ValueError`` naming ``where``."""
+    if not isinstance(value, dict) or not all(isinstance(v, str) and v for v in value.values()):
+        raise ValueError(f"{where}: expected an object {{image stem: non-empty group name}}")
+    return dict(value)
+
+
 @dataclass(frozen=True)
 class SideInfo:
     """Contents of ``latitude.json``; see the module docstring for units and frames."""
@@ -91,9 +98,7 @@ class SideInfo:
             lighting = d.get("lighting") or {}
             if not isinstance(lighting, dict) or not all(isinstance(v, dict) for v in lighting.values()):
                 raise ValueError("lighting: expected an object {stem: {...}}")
-            groups = d.get("capture_groups") or {}
-            if not isinstance(groups, dict) or not all(isinstance(v, str) and v for v in groups.values()):
-                raise ValueError("capture_groups: expected an object {stem: non-empty group name}")
+            groups = capture_groups(d.get("capture_groups") or {}, "capture_groups")
             if city is not None and not isinstance(city, dict):
                 raise ValueError("city: expected an object {seed, preset} or null")
             return cls(
@@ -104,7 +109,7 @@ class SideInfo:
                 ray_altitude_range_m=d.get("ray_altitude_range_m"),
                 has_depth=d.get("depth") is not None,
                 lighting=dict(lighting),
-                capture_groups=dict(groups),
+                capture_groups=groups,
             )
         except KeyError as e:
             raise DatasetError(f"{where}: missing key {e.args[0]!r}") from None

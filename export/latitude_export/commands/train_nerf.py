@@ -15,7 +15,7 @@ import torch
 from latitude_edge.cli_common import UserError
 from latitude_edge.dataset import Dataset, DatasetError, load_dataset
 from latitude_edge.dataset.layout import SIDE_FILE
-from latitude_edge.dataset.side_file import SideInfo
+from latitude_edge.dataset.side_file import SideInfo, capture_groups
 from latitude_edge.maps.checkpoint import load_map_checkpoint
 from latitude_edge.maps.description import MapDescription
 from latitude_edge.nerf.config import FieldConfig, SamplingConfig
@@ -164,12 +164,11 @@ def _appearance_groups(args: argparse.Namespace) -> dict[str, str] | None:
             raise UserError(f"{side}: no capture_groups to take the appearance rows from; pass --capture-groups FILE.json")
         return groups
     try:
-        groups = json.loads(args.capture_groups.read_text())
+        return capture_groups(json.loads(args.capture_groups.read_text()), str(args.capture_groups))
     except (OSError, json.JSONDecodeError) as e:
         raise UserError(f"{args.capture_groups}: expected a readable JSON file ({e})") from None
-    if not isinstance(groups, dict) or not all(isinstance(v, str) and v for v in groups.values()):
-        raise UserError(f"{args.capture_groups}: expected a JSON object {{image stem: non-empty group name}}")
-    return groups
+    except ValueError as e:
+        raise UserError(str(e)) from None
 
 
 def _init_description(args: argparse.Namespace) -> MapDescription:
