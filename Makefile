@@ -39,7 +39,9 @@ demo: $(STAMP)
 # The training settings are the ones the committed map was built with (docs/results/demo-map/); since session 13 the
 # four cells train two at a time in two worker processes (--workers 2: 1.5x the steps per second; the committed map was
 # trained one cell after the other on two threads, so a rebuild differs from it in rounding and random draws only).
-# Then the demo regressor on that map, with the settings it was built with (docs/results/demo-regressor/).
+# Then the demo regressor on that map, with the settings it was built with (docs/results/demo-regressor/), and the
+# assets' manifest (the SHA-256 of every file the demo flies on). Session 22's higher-PSNR candidate (edge-grid, one
+# appearance row per survey line) is not the demo map: TDLF does worse on it (docs/results/demo-map/line-appearance/).
 demo-assets: $(STAMP)
 	rm -rf $(RUNS)/survey-seed0 $(RUNS)/testflight-seed0 $(RUNS)/demo-map-ckpt $(DEMO)/map
 	$(BIN)/latitude-export synth --seed 0 --preset default --out $(RUNS)/survey-seed0
@@ -66,6 +68,7 @@ demo-assets: $(STAMP)
 	mkdir -p docs/results/demo-regressor/training
 	cp $(RUNS)/demo-regressor-ckpt/report.md $(RUNS)/demo-regressor-ckpt/report.json $(RUNS)/demo-regressor-ckpt/loss.png \
 	  docs/results/demo-regressor/training/
+	$(BIN)/latitude-edge demo --write-manifest
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache
