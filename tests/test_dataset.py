@@ -135,7 +135,7 @@ def test_appearance_groups_give_one_row_per_capture_group(tmp_path):
         assert {r.name: r.appearance_index for r in ds} == {r.name: int(groups[r.name][-1]) - 1 for r in ds}
         assert ds.appearance_groups == side.capture_groups  # train and val images only, whichever split is loaded
     per_image = load_dataset(tmp_path)
-    assert per_image.appearance_names == ("a10", "a2", "b", "c", "d") and per_image.appearance_groups is None
+    assert per_image.appearance_names == ("a10", "a2", "b", "c", "d") and per_image.appearance_groups == {}
     with pytest.raises(DatasetError, match=r"appearance groups name no capture group for image\(s\) \['c'\]"):
         load_dataset(tmp_path, appearance_groups={k: v for k, v in groups.items() if k != "c"})
 

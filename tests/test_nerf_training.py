@@ -258,6 +258,9 @@ def test_capture_groups_from_a_file_and_their_errors(small_survey, tmp_path, cap
     (tmp_path / "g.json").write_text(json.dumps({"000000": "a"}))
     assert export_main(args + ["--appearance", "capture-group", "--capture-groups", str(tmp_path / "g.json")]) == 2
     assert "appearance groups name no capture group for image(s) ['000001'" in capsys.readouterr().err
+    (tmp_path / "g.json").write_text("{}")
+    assert export_main(args + ["--appearance", "capture-group", "--capture-groups", str(tmp_path / "g.json")]) == 2
+    assert "g.json: names no capture group" in capsys.readouterr().err
     (tmp_path / "g.json").write_text("[1]")
     assert export_main(args + ["--appearance", "capture-group", "--capture-groups", str(tmp_path / "g.json")]) == 2
     assert "g.json: expected an object {image stem: non-empty group name}" in capsys.readouterr().err

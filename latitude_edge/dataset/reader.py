@@ -10,7 +10,7 @@ from __future__ import annotations
 import zipfile
 from collections import Counter
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -66,7 +66,8 @@ class Dataset:
 
     ``appearance_names[k]`` names row ``k``: a train or val image's file stem on disk (whichever
     splits were loaded), or a capture group when the dataset was loaded with
-    ``appearance_groups`` (then also kept here, image stem -> group, for the map to record).
+    ``appearance_groups`` (then also kept here, image stem -> group, for the map to record;
+    empty: one row per image).
     """
 
     root: Path
@@ -75,7 +76,7 @@ class Dataset:
     appearance_names: tuple[str, ...]
     side: SideInfo | None = None
     resize_mismatched: bool = False
-    appearance_groups: Mapping[str, str] | None = None
+    appearance_groups: Mapping[str, str] = field(default_factory=dict)
 
     @property
     def appearance_count(self) -> int:
@@ -155,8 +156,9 @@ def load_dataset(root: Path, splits: Sequence[str] = APPEARANCE_SPLITS, resize_m
 
     Appearance indices always count train and val together, even when only one is loaded;
     loading ``train`` or ``val`` therefore needs both ``train/metadata`` and ``val/metadata``.
-    By default each of those images has its own row (upstream); ``appearance_groups`` (image
-    stem -> capture-group name, e.g. :attr:`SideInfo.capture_groups`) gives each group one row
+    By default (``appearance_groups`` ``None`` or empty, as in a map description without groups)
+    each of those images has its own row (upstream); ``appearance_groups`` (image stem ->
+    capture-group name, e.g. :attr:`SideInfo.capture_groups`) gives each group one row
     instead, shared by the images taken under one lighting (one survey line), so that every row
     is fitted to many views; an image it lacks raises :class:`DatasetError` naming it.
     Image sizes are checked against the metadata H x W from the file headers (refused with
@@ -188,8 +190,8 @@ def load_dataset(root: Path, splits: Sequence[str] = APPEARANCE_SPLITS, resize_m
                 depth_path=_depth_path(root, split, stem, camera, side), mask_path=mask_path if mask_path.is_file() else None,
                 lighting=None if side is None else side.lighting.get(stem), original_name=originals.get(meta_path.name),
             ))
-    groups = None if appearance_groups is None else {n: appearance_groups[n] for n in names}
-    return Dataset(root, normalisation, tuple(records), tuple(names if groups is None else sorted(set(groups.values()))), side,
+    groups = {n: appearance_groups[n] for n in names} if appearance_groups else {}
+    return Dataset(root, normalisation, tuple(records), tuple(sorted(set(groups.values())) if groups else names), side,
                    resize_mismatched, groups)
 
 
@@ -219,7 +221,7 @@ def _appearance_indices(root: Path, need_both: bool, groups: Mapping[str, str] |
         raise DatasetError(f"{root}: metadata file(s) {dupes[:5]} appear in both train and val; names must be unique")
     files.sort()
     stems = [Path(n).stem for n in files]
-    if groups is None:
+    if not groups:
         return {n: i for i, n in enumerate(files)}, stems
     missing = [s for s in stems if not isinstance(groups.get(s), str) or not groups.get(s)]
     if missing:

@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     if args.init_from is not None:
         description = _init_description(args)
-        dataset = _load(args.data, description.appearance_groups or None)
+        dataset = _load(args.data, description.appearance_groups)
         try:
             check_map_fits(description, dataset, args.init_from)
         except ValueError as e:
@@ -164,11 +164,14 @@ def _appearance_groups(args: argparse.Namespace) -> dict[str, str] | None:
             raise UserError(f"{side}: no capture_groups to take the appearance rows from; pass --capture-groups FILE.json")
         return groups
     try:
-        return capture_groups(json.loads(args.capture_groups.read_text()), str(args.capture_groups))
+        groups = capture_groups(json.loads(args.capture_groups.read_text()), str(args.capture_groups))
     except (OSError, json.JSONDecodeError) as e:
         raise UserError(f"{args.capture_groups}: expected a readable JSON file ({e})") from None
     except ValueError as e:
         raise UserError(str(e)) from None
+    if not groups:
+        raise UserError(f"{args.capture_groups}: names no capture group (expected {{image stem: group name}} for every train and val image)")
+    return groups
 
 
 def _init_description(args: argparse.Namespace) -> MapDescription:
@@ -216,4 +219,4 @@ def describe_map(dataset: Dataset, grid: tuple[int, int], profile: str = "edge",
         make = FieldConfig.paper if profile == "paper" else FieldConfig.edge
         fields = [make(dataset.appearance_count)] * layout.cell_count
     return MapDescription(norm, dataset.geo_reference, sampling, layout, fields, list(dataset.appearance_names),
-                          dict(dataset.appearance_groups or {}))
+                          dict(dataset.appearance_groups))

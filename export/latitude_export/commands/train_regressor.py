@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         loaded_map = None if aug_cfg is None else load_map(args.map)
         # a map with one appearance row per capture group indexes the dataset by its groups
-        dataset = load_dataset(args.data, appearance_groups=None if loaded_map is None else loaded_map[0].appearance_groups or None)
+        dataset = load_dataset(args.data, appearance_groups=None if loaded_map is None else loaded_map[0].appearance_groups)
     except ValueError as e:  # TilePackError / DatasetError name the file
         raise UserError(str(e)) from None
     train_records, val_records = dataset.split("train"), dataset.split("val")

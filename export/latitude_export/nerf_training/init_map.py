@@ -52,7 +52,7 @@ def check_map_fits(description: MapDescription, dataset: Dataset, path: Path) ->
                      min(len(names), len(description.appearance_names)))
         raise ValueError(f"{path}: the map's {len(description.appearance_names)} appearance rows are not the dataset's "
                          f"{len(names)} (they first differ at row {first})")
-    if dict(dataset.appearance_groups or {}) != description.appearance_groups:
+    if dict(dataset.appearance_groups) != description.appearance_groups:
         raise ValueError(f"{path}: the map's appearance groups are not the dataset's (load it with the map's appearance_groups)")
 
 

@@ -137,7 +137,7 @@ def _worker_main(k: int, root: str, description: dict[str, Any], settings: Train
         torch.set_num_threads(threads)
         desc = MapDescription.from_dict(description, "map")
         timer = SectionTimer()
-        dataset = load_dataset(Path(root), appearance_groups=desc.appearance_groups or None)
+        dataset = load_dataset(Path(root), appearance_groups=desc.appearance_groups)
         rays = build_cell_rays(dataset, desc, settings, timer, log=lambda m: None, show=False)
         messages.put(("built", dict(timer.seconds)))
         for cell in cells:
