@@ -182,9 +182,9 @@ def plan_survey(city: City, preset: FlightPreset, seed: int) -> list[Shot]:
         else:
             tilt, mode = math.radians(rng.uniform(*preset.oblique_tilt_deg)), "oblique"
             heading = _toward_city(pos, alt, tilt, rng.uniform(0, 2 * math.pi), city.extent_m)
+        group = _line_group(alt, line)
         shots.append(Shot(f"{i:06d}", "val" if i in val else "train", _pose(rng, pos, alt, heading, tilt), lighting,
-                          math.degrees(tilt), f"survey_alt{alt:03.0f}_line{line:02d}_shot{k:03d}_{mode}.png",
-                          _line_group(alt, line)))
+                          math.degrees(tilt), f"survey_{group}_shot{k:03d}_{mode}.png", group))
     return _lifted(city, shots)
 
 
@@ -201,8 +201,9 @@ def plan_test_flight(city: City, preset: FlightPreset, seed: int) -> list[Shot]:
             lighting = Lighting.sample(rng, "test")
         tilt = math.radians(rng.uniform(*preset.test_tilt_deg))
         heading = _toward_city(pos, alt, tilt, travel + math.radians(rng.normal(0.0, 20.0)), city.extent_m)
+        group = _line_group(alt, line)
         shots.append(Shot(f"{i:06d}", "test", _pose(rng, pos, alt, heading, tilt), lighting, math.degrees(tilt),
-                          f"test_alt{alt:03.0f}_line{line:02d}_shot{k:03d}.png", _line_group(alt, line)))
+                          f"test_{group}_shot{k:03d}.png", group))
     return _lifted(city, shots)
 
 
