@@ -10,6 +10,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -59,6 +61,17 @@ def _small_description(dataset, grid):
     return describe_map(dataset, tuple(grid), "edge", samples=(8, 8), boundary_margin=1.15)
 
 
+@contextmanager
+def _one_torch_thread() -> Iterator[None]:
+    """One torch thread, as in the trainer's workers: the same reductions in this process and in them."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def _tiny_run(small_survey, out, workers: int, interrupt_after: int | None = None):
     """Train the 2x1 small-survey map for 120 steps per cell (checkpoints every 60, half the
     batches band-truncated); with ``interrupt_after``, cell 0 is first stopped mid-run as a
@@ -68,25 +81,21 @@ def _tiny_run(small_survey, out, workers: int, interrupt_after: int | None = Non
     settings = TrainSettings(iterations=120, batch_rays=128, lr=5e-3, depth_weight=0.01, eval_every=60, checkpoint_every=60,
                              pixels_per_image=1500, assign_samples=16, eval_rays=256, bf16=native_bfloat16(), depth_guided=(4, 4),
                              band_truncation=0.5)  # its draws must repeat too
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # the same reductions in this process and in the workers
-    if interrupt_after is not None:
-        class Killed(Exception):
-            pass
+    with _one_torch_thread():
+        if interrupt_after is not None:
+            class Killed(Exception):
+                pass
 
-        def stop(c, step, loss, p):
-            if step > interrupt_after:
-                raise Killed
-        rays = build_cell_rays(dataset, description, settings, SectionTimer(), log=lambda m: None, show=False)
-        out.mkdir(parents=True)
-        write_state(out, {"format": STATE_FORMAT, "settings": _settings_json(settings)})
-        with pytest.raises(Killed):
-            train_cell(0, rays, description, settings, out, stop, log=lambda m: None)
-        assert read_cell_record(out, 0)["step"] == 60  # the resume starts from the checkpoint, not from scratch
-    try:
+            def stop(c, step, loss, p):
+                if step > interrupt_after:
+                    raise Killed
+            rays = build_cell_rays(dataset, description, settings, SectionTimer(), log=lambda m: None, show=False)
+            out.mkdir(parents=True)
+            write_state(out, {"format": STATE_FORMAT, "settings": _settings_json(settings)})
+            with pytest.raises(Killed):
+                train_cell(0, rays, description, settings, out, stop, log=lambda m: None)
+            assert read_cell_record(out, 0)["step"] == 60  # the resume starts from the checkpoint, not from scratch
         return train_cells(dataset, description, out, settings, log=lambda m: None, workers=workers)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _cell_tensors(out):
@@ -203,10 +212,12 @@ def test_a_fine_tune_starts_from_the_given_map_checkpoint_or_pack(small_survey, 
     dataset = load_dataset(small_survey)
     description = _small_description(dataset, [2, 1])
     for source in ("base", "pack"):
+        # the base's precision and threads, so that its last evaluation is repeated to the bit
         settings = TrainSettings(iterations=10, batch_rays=128, lr=1e-3, eval_every=10, checkpoint_every=10,
-                                 pixels_per_image=1500, assign_samples=16, eval_rays=256, depth_guided=(4, 4),
-                                 band_truncation=0.5, init_from=str(tmp_path / source))
-        tuned = train_cells(dataset, description, tmp_path / f"tuned-{source}", settings)
+                                 pixels_per_image=1500, assign_samples=16, eval_rays=256, bf16=native_bfloat16(),
+                                 depth_guided=(4, 4), band_truncation=0.5, init_from=str(tmp_path / source))
+        with _one_torch_thread():
+            tuned = train_cells(dataset, description, tmp_path / f"tuned-{source}", settings)
         for c in ("0", "1"):
             # before its first step the fine-tune scores what the map ended at, not a fresh field's PSNR
             assert tuned["cells"][c]["val_psnr"][0][1] == base["cells"][c]["val_psnr"][-1][1]
