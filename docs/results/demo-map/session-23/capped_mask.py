@@ -10,14 +10,14 @@ import sys
 import latitude_edge.nerf.band_schedules as band_schedules
 
 cap = float(os.environ["CAP"])
-hard_mask = band_schedules.hard_mask
+truncated_hard_mask = band_schedules.truncated_hard_mask
 
 
 def capped_truncated_hard_mask(bands: int, iteration: int, total: int, alpha0_fraction: float = 0.4,
                                update_every: int = 50):
-    """eq. 10's mask, its fraction held at most ``cap``."""
-    fraction = band_schedules.quantised_fraction(iteration, total, update_every) + alpha0_fraction
-    return hard_mask(bands, min(fraction, cap))
+    """eq. 10's mask with the bands above ``cap`` x L held off."""
+    return (truncated_hard_mask(bands, iteration, total, alpha0_fraction, update_every)
+            * band_schedules.hard_mask(bands, cap))
 
 
 band_schedules.truncated_hard_mask = capped_truncated_hard_mask
