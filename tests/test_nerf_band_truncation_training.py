@@ -37,13 +37,23 @@ def test_truncated_share_and_masks():
     assert set(kept.tolist()) == set(range(5, 13))
 
 
+def test_power_two_draws_the_narrow_masks_more_often():
+    # f = 0.4 + 0.6 u^P: P(f <= 0.6) = 3^(-1/P), 1/3 at P = 1 and 0.577 at P = 2.
+    for power, expected in ((1.0, 1 / 3), (2.0, 3 ** -0.5)):
+        draws, config = _draws(TrainSettings(band_truncation=1.0, band_truncation_min=0.4, band_truncation_power=power))
+        narrow = sum(int(x.sum()) <= int(0.6 * config.xyz_bands) for x, _ in draws) / len(draws)
+        assert abs(narrow - expected) < 0.03, (power, narrow)
+
+
 def test_every_batch_truncated_at_share_one():
     draws, _ = _draws(TrainSettings(band_truncation=1.0, band_truncation_min=0.9), 200)
     assert all(x is not None and int(x.sum()) >= 11 for x, _ in draws)
 
 
-@pytest.mark.parametrize("flag", [["--band-truncation", "1.5"], ["--band-truncation-min", "-0.1"]])
-def test_train_nerf_refuses_shares_outside_0_1(tmp_path, capsys, flag):
+@pytest.mark.parametrize("flag, message", [(["--band-truncation", "1.5"], "expected shares in [0, 1]"),
+                                           (["--band-truncation-min", "-0.1"], "expected shares in [0, 1]"),
+                                           (["--band-truncation-power", "0"], "expected a positive exponent")])
+def test_train_nerf_refuses_band_truncation_settings_out_of_range(tmp_path, capsys, flag, message):
     rc = export_main(["train-nerf", "--data", str(tmp_path), "--grid", "1", "1", "--out", str(tmp_path / "o"), *flag])
     assert rc == 2
-    assert "expected shares in [0, 1]" in capsys.readouterr().err
+    assert message in capsys.readouterr().err

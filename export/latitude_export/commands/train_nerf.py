@@ -78,10 +78,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="spread of the surface samples, metres")
     p.add_argument("--band-truncation", type=float, default=TrainSettings.band_truncation, metavar="SHARE",
                    help="share of training batches rendered through a random hard low-pass of the encodings "
-                        "(bands k <= f L, f uniform in [--band-truncation-min, 1]), so that TDLF's truncated "
+                        "(bands k <= f L, f in [--band-truncation-min, 1]), so that TDLF's truncated "
                         "masks render a usable image; 0: never (upstream)")
     p.add_argument("--band-truncation-min", type=float, default=TrainSettings.band_truncation_min, metavar="F",
                    help="lowest kept fraction of the bands for --band-truncation (TDLF's alpha0: 0.4)")
+    p.add_argument("--band-truncation-power", type=float, default=TrainSettings.band_truncation_power, metavar="P",
+                   help="f = min + (1 - min) u^P for u uniform in [0, 1]: 1 draws f uniformly, 2 draws the "
+                        "narrow masks that TDLF starts with more often")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads (default: torch's; 1 is faster when other work shares the cores)")
     p.add_argument("--workers", type=int, default=1,
@@ -97,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.band_truncation <= 1 or not 0 <= args.band_truncation_min <= 1:
         raise UserError(f"--band-truncation / --band-truncation-min: expected shares in [0, 1], "
                         f"got {args.band_truncation} and {args.band_truncation_min}")
+    if args.band_truncation_power <= 0:
+        raise UserError(f"--band-truncation-power: expected a positive exponent, got {args.band_truncation_power}")
     try:
         precision = require_native(args.precision, "--precision")
     except ValueError as e:
@@ -122,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
                              depth_guided=tuple(args.depth_guided) if args.depth_guided else None,
                              depth_guided_sigma_m=args.depth_guided_sigma, band_truncation=args.band_truncation,
                              band_truncation_min=args.band_truncation_min,
+                             band_truncation_power=args.band_truncation_power,
                              init_from=None if args.init_from is None else str(args.init_from))
     try:
         training = train_cells(dataset, description, args.out, settings, workers=args.workers)

@@ -56,9 +56,11 @@ class TrainSettings:
     ``depth_guided``: ``(uniform, surface)`` samples per ray for :mod:`.depth_guided` training
     renders (``None``: the upstream coarse + fine sampler), surface spread
     ``depth_guided_sigma_m`` metres. ``band_truncation``: the share of training batches rendered
-    through a random hard low-pass of both encodings (bands ``k <= f L`` kept, ``f`` uniform in
+    through a random hard low-pass of both encodings (bands ``k <= f L`` kept, ``f`` in
     [``band_truncation_min``, 1]; :func:`band_truncation_weights`), so that the field renders a
     usable image under the truncated masks a TDLF pose optimisation starts with; 0: never (upstream).
+    ``band_truncation_power``: ``f = min + (1 - min) u ** power`` for ``u`` uniform in [0, 1], so
+    1 draws ``f`` uniformly and 2 draws the narrowest masks, where TDLF starts, more often.
     ``init_from``: a map (checkpoint or tile pack, :mod:`.init_map`) whose cells' weights the
     cells start from instead of a fresh initialisation (``None``).
     """
@@ -79,6 +81,7 @@ class TrainSettings:
     depth_guided_sigma_m: float = 1.0
     band_truncation: float = 0.0
     band_truncation_min: float = 0.4
+    band_truncation_power: float = 1.0
     init_from: str | None = None
 
 
@@ -140,14 +143,14 @@ def band_truncation_weights(config: FieldConfig, settings: TrainSettings, genera
                             ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
     """``(xyz, dir)`` band weights of one training batch: ``(None, None)`` (full bandwidth)
     except for a ``settings.band_truncation`` share of batches, which get :func:`hard_mask` at
-    one fraction ``f`` uniform in [``band_truncation_min``, 1] for both encodings (drawn from
-    ``generator``, so resumes repeat them)."""
+    one fraction ``f`` in [``band_truncation_min``, 1] (``min + (1 - min) u ** band_truncation_power``,
+    ``u`` uniform) for both encodings, drawn from ``generator`` so that resumes repeat them."""
     if settings.band_truncation <= 0:
         return None, None
     u = torch.rand(2, generator=generator, dtype=torch.float64)
     if float(u[0]) >= settings.band_truncation:
         return None, None
-    f = settings.band_truncation_min + (1.0 - settings.band_truncation_min) * float(u[1])
+    f = settings.band_truncation_min + (1.0 - settings.band_truncation_min) * float(u[1]) ** settings.band_truncation_power
     return hard_mask(config.xyz_bands, f), hard_mask(config.dir_bands, f)
 
 
