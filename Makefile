@@ -34,32 +34,25 @@ demo: $(STAMP)
 	  rm -rf $(OUT)/survey-seed0 && $(BIN)/latitude-export synth --seed 0 --preset default --out $(OUT)/survey-seed0; \
 	fi
 
-# Rebuilds the demo map from scratch: survey, test flight, video (bench refine-vs-track), Mega-NeRF cells (edge profile), a
-# 6000-step band-truncated fine-tune of them (session 14: TDLF converges from its first, 40 % mask), tile pack.
-# The training settings are the ones the committed map was built with (docs/results/demo-map/); since session 13 the
-# four cells train two at a time in two worker processes (--workers 2: 1.5x the steps per second; the committed map was
-# trained one cell after the other on two threads, so a rebuild differs from it in rounding and random draws only).
+# Rebuilds the demo map from scratch: survey, test flight, video (bench refine-vs-track), Mega-NeRF cells, tile pack.
+# Since session 24 the map is edge-grid cells (a hash grid beside the positional encoding) with one appearance row per
+# survey line, trained on every pixel for 48 000 steps per cell, 30 % of the batches band-truncated at a kept fraction
+# drawn towards TDLF's first mask (--band-truncation-power 2), so that TDLF converges from its 40 % mask
+# (docs/results/demo-map/README.md). The four cells train two at a time in two worker processes (--workers 2).
 # Then the demo regressor on that map, with the settings it was built with (docs/results/demo-regressor/), and the
-# assets' manifest (the SHA-256 of every file the demo flies on). Session 22's higher-PSNR candidate (edge-grid, one
-# appearance row per survey line) is not the demo map: TDLF does worse on it (docs/results/demo-map/line-appearance/).
+# assets' manifest (the SHA-256 of every file the demo flies on).
 demo-assets: $(STAMP)
 	rm -rf $(RUNS)/survey-seed0 $(RUNS)/testflight-seed0 $(RUNS)/demo-map-ckpt $(DEMO)/map
 	$(BIN)/latitude-export synth --seed 0 --preset default --out $(RUNS)/survey-seed0
 	$(BIN)/latitude-export synth --seed 0 --preset default --kind test-flight --like $(RUNS)/survey-seed0 --out $(RUNS)/testflight-seed0
 	rm -rf $(RUNS)/video-demo-seed0 && $(BIN)/latitude-export synth --seed 0 --preset default --kind video --like $(RUNS)/survey-seed0 --out $(RUNS)/video-demo-seed0
-	$(BIN)/latitude-export train-nerf --data $(RUNS)/survey-seed0 --grid 2 2 --profile edge --out $(RUNS)/demo-map-ckpt \
-	  --iterations 26000 --batch-rays 512 --lr 5e-3 --depth-guided 8 8 --precision auto --pixels-per-image 30000 \
-	  --assign-samples 64 --threads 2 --workers 2 --eval-every 2000 --checkpoint-every 2000 --samples 64 64
-	rm -rf $(RUNS)/demo-map-ft-ckpt
-	$(BIN)/latitude-export train-nerf --init-from $(RUNS)/demo-map-ckpt --data $(RUNS)/survey-seed0 --out $(RUNS)/demo-map-ft-ckpt \
-	  --iterations 6000 --batch-rays 512 --lr 1e-3 --depth-guided 8 8 --precision auto --pixels-per-image 30000 \
-	  --assign-samples 64 --threads 2 --workers 2 --eval-every 1000 --checkpoint-every 1000 --band-truncation 0.5
-	$(BIN)/latitude-export pack --checkpoint $(RUNS)/demo-map-ft-ckpt --out $(DEMO)/map --tile-size 200
-	mkdir -p docs/results/demo-map/base
+	$(BIN)/latitude-export train-nerf --data $(RUNS)/survey-seed0 --grid 2 2 --profile edge-grid --appearance capture-group \
+	  --out $(RUNS)/demo-map-ckpt --iterations 48000 --batch-rays 512 --lr 5e-3 --depth-guided 4 4 --precision auto \
+	  --assign-samples 64 --threads 2 --workers 2 --eval-every 6000 --checkpoint-every 3000 --samples 64 64 \
+	  --band-truncation 0.3 --band-truncation-power 2
+	$(BIN)/latitude-export pack --checkpoint $(RUNS)/demo-map-ckpt --out $(DEMO)/map --tile-size 200
 	cp $(RUNS)/demo-map-ckpt/report.md $(RUNS)/demo-map-ckpt/report.json $(RUNS)/demo-map-ckpt/val_views.png \
-	  $(RUNS)/demo-map-ckpt/curves.png docs/results/demo-map/base/
-	cp $(RUNS)/demo-map-ft-ckpt/report.md $(RUNS)/demo-map-ft-ckpt/report.json $(RUNS)/demo-map-ft-ckpt/val_views.png \
-	  $(RUNS)/demo-map-ft-ckpt/curves.png docs/results/demo-map/
+	  $(RUNS)/demo-map-ckpt/curves.png docs/results/demo-map/
 	rm -rf $(RUNS)/demo-regressor-ckpt
 	OMP_NUM_THREADS=1 $(BIN)/latitude-export train-regressor --data $(RUNS)/survey-seed0 --map $(DEMO)/map --out $(RUNS)/demo-regressor-ckpt \
 	  --profile edge --norm batch --input-size 120x60 --epochs 160 --lr 1e-3 --lr-final 1e-5 --threads 1 --aug-height-m 60 --aug-width-m 60 \

@@ -1,10 +1,11 @@
-"""TDLF from 8 m + 8 deg on the demo-map candidates: final translation error per test image, edge
-preset as bars, polished trials as crosses. Reads line-appearance/'s and this folder's
-tdlf_trials.json and writes two figures: line-appearance/tdlf.png (the committed map and session
-22's candidate) and this folder's tdlf.png (those and the session-23 map). Run from the
-repository root:
+"""TDLF from 8 m + 8 deg on the demo maps and candidates: final translation error per test image,
+edge preset as bars, polished trials as crosses. Reads the tdlf_trials.json of line-appearance/,
+session-23/ and this folder (the demo map since session 24) and writes three figures:
+line-appearance/tdlf.png (session 14's map and session 22's candidate), session-23/tdlf.png (and
+the session-23 map) and this folder's tdlf.png (session 14's, session 23's and session 24's maps).
+Run from the repository root:
 
-    python docs/results/demo-map/session-23/plot.py
+    python docs/results/demo-map/plot_tdlf.py
 """
 import json
 from pathlib import Path
@@ -15,7 +16,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 here = Path(__file__).parent
-line_appearance = here.parent / "line-appearance"
+line_appearance = here / "line-appearance"
+session_23 = here / "session-23"
 
 
 def draw(maps: list[tuple[str, list[dict], list[dict] | None]], out: Path) -> None:
@@ -44,9 +46,11 @@ def draw(maps: list[tuple[str, list[dict], list[dict] | None]], out: Path) -> No
 
 
 s22 = json.loads((line_appearance / "tdlf_trials.json").read_text())
-s23 = json.loads((here / "tdlf_trials.json").read_text())
-maps = [("committed map (session 14)", s22["edge"]["committed"]["trials"], None),
-        ("session-22 candidate", s22["edge"]["candidate"]["trials"], s22["polished_candidate"]["trials"]),
-        ("session-23 map", s23["edge"]["trials"], s23["polished"]["trials"])]
-draw(maps[:2], line_appearance / "tdlf.png")
-draw(maps, here / "tdlf.png")
+s23 = json.loads((session_23 / "tdlf_trials.json").read_text())
+s24 = json.loads((here / "tdlf_trials.json").read_text())
+s14 = ("session-14 map", s22["edge"]["committed"]["trials"], None)
+s22_map = ("session-22 candidate", s22["edge"]["candidate"]["trials"], s22["polished_candidate"]["trials"])
+s23_map = ("session-23 map", s23["edge"]["trials"], s23["polished"]["trials"])
+draw([s14, s22_map], line_appearance / "tdlf.png")
+draw([s14, s22_map, s23_map], session_23 / "tdlf.png")
+draw([s14, s23_map, ("session-24 map (demo map)", s24["edge"]["trials"], s24["polished"]["trials"])], here / "tdlf.png")
