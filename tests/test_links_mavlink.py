@@ -215,6 +215,29 @@ def test_udp_link_lost_and_back() -> None:
         ap.close()
 
 
+def test_a_lost_link_forgets_the_autopilot_before_it_reconnects() -> None:
+    # Between the loss and the next connection the status must not report the lost link's last
+    # heartbeat (a caller waiting for a fresh one would send into no link) or its acknowledged origin.
+    port = free_port()
+    server = socket.create_server(("127.0.0.1", port))
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    link = _link(f"tcp:127.0.0.1:{port}")
+    link.start()
+    try:
+        conn, _ = server.accept()
+        conn.sendall(mav.heartbeat_encode(2, 3, 0, 0, 4).pack(mav) + mav.gps_global_origin_encode(*ORIGIN_E7_MM, 0).pack(mav))
+        assert _wait(lambda: link.snapshot()["autopilot_heartbeat_age_s"] is not None
+                     and link.snapshot()["origin"] == "acked", 3.0)
+        conn.close()
+        server.close()  # connects are refused from here on: the link stays lost
+        assert _wait(lambda: link.snapshot()["link_losses"] >= 1, 3.0)
+        snap = link.snapshot()
+        assert (snap["connected"], snap["autopilot_heartbeat_age_s"], snap["origin"]) == (False, None, "pending")
+    finally:
+        link.close()
+        server.close()
+
+
 def test_tcp_link_reconnects_after_the_peer_goes_away() -> None:
     port = free_port()
     server = socket.create_server(("127.0.0.1", port))

@@ -240,18 +240,20 @@ class MavlinkLink:
             self._transport = transport
             self._broken = None
             self._parser = self._new_parser()
-            self._autopilot_seen_mono = None
-            self._boot_clock.forget()
-            self._origin_state = "pending"
-            self._origin_tries = 0
             self._opens += 1
         self._events.event(logging.INFO, "mavlink_open", connection=str(self._endpoint), opens=self._opens)
         return True
 
     def _lost(self, reason: str) -> None:
+        # Forget the autopilot here, not at the reopen: until then the status must not report the
+        # lost link's last heartbeat, nor an origin the next connection has not acknowledged.
         with self._lock:
             self._close_transport()
             self._link_losses += 1
+            self._autopilot_seen_mono = None
+            self._boot_clock.forget()
+            self._origin_state = "pending"
+            self._origin_tries = 0
         self._events.event(logging.WARNING, "mavlink_link_lost", connection=str(self._endpoint), reason=reason)
 
     def _close_transport(self) -> None:
