@@ -6,18 +6,7 @@ import io
 import json
 import logging
 
-import pytest
-
 from latitude_edge.daemon.eventlog import EventLog, configure_logging
-
-
-@pytest.fixture(autouse=True)
-def _restore_logger():
-    """configure_logging changes the process-wide ``latitude_edge`` logger: put it back."""
-    logger = logging.getLogger("latitude_edge")
-    saved = (list(logger.handlers), logger.level, logger.propagate)
-    yield
-    logger.handlers[:], logger.level, logger.propagate = saved[0], saved[1], saved[2]
 
 
 class FakeClock:
