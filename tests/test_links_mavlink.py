@@ -226,8 +226,7 @@ def test_a_lost_link_forgets_the_autopilot_before_it_reconnects() -> None:
     try:
         conn, _ = server.accept()
         conn.sendall(mav.heartbeat_encode(2, 3, 0, 0, 4).pack(mav) + mav.gps_global_origin_encode(*ORIGIN_E7_MM, 0).pack(mav))
-        assert _wait(lambda: link.snapshot()["autopilot_heartbeat_age_s"] is not None
-                     and link.snapshot()["origin"] == "acked", 3.0)
+        assert _wait(lambda: (s := link.snapshot())["autopilot_heartbeat_age_s"] is not None and s["origin"] == "acked", 3.0)
         conn.close()
         server.close()  # connects are refused from here on: the link stays lost
         assert _wait(lambda: link.snapshot()["link_losses"] >= 1, 3.0)

@@ -135,9 +135,7 @@ class MavlinkLink:
         self._autopilot_seen_mono: float | None = None
         self._boot_clock = BootClockWatch()
         self._autopilot_reboots = 0
-        self._origin_state = "pending"
-        self._origin_tries = 0
-        self._origin_last_mono = -math.inf
+        self._forget_origin()
         self._heartbeat_last_mono = -math.inf
         self._opens = 0
         self._sent: Counter[str] = Counter()
@@ -252,9 +250,14 @@ class MavlinkLink:
             self._link_losses += 1
             self._autopilot_seen_mono = None
             self._boot_clock.forget()
-            self._origin_state = "pending"
-            self._origin_tries = 0
+            self._forget_origin()
         self._events.event(logging.WARNING, "mavlink_link_lost", connection=str(self._endpoint), reason=reason)
+
+    def _forget_origin(self) -> None:
+        """The autopilot no longer holds our origin (new link, reboot): send it again at once (under the lock)."""
+        self._origin_state = "pending"
+        self._origin_tries = 0
+        self._origin_last_mono = -math.inf
 
     def _close_transport(self) -> None:
         if self._transport is not None:
@@ -317,9 +320,7 @@ class MavlinkLink:
         """The autopilot rebooted without the link timing out: it has no origin any more."""
         with self._lock:
             self._autopilot_reboots += 1
-            self._origin_state = "pending"
-            self._origin_tries = 0
-            self._origin_last_mono = -math.inf
+            self._forget_origin()
         self._events.event(logging.WARNING, "mavlink_autopilot_rebooted", previous_time_boot_ms=previous_ms, time_boot_ms=boot_ms)
 
     def _check_origin(self, msg: mavlink2.MAVLink_message) -> None:
