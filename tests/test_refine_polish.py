@@ -88,8 +88,33 @@ def test_refine_pose_polishes_after_the_adam_steps(scene):
     assert polished.appearance["vector"] != plain.appearance["vector"]
 
 
+def test_a_robust_polish_discounts_pixels_the_map_cannot_explain(scene):
+    """A fifth of the observed pixels replaced by random colours (what a moved edge or a blurred
+    facade looks like to the polish): least squares ends farther from the truth than the Cauchy
+    polish, whose cost equals the MSE per channel where the errors are small."""
+    renderer, image = scene
+    uv, observed = _pixels(image, 600)
+    g = torch.Generator().manual_seed(1)
+    bad = torch.rand(600, generator=g) < 0.2
+    corrupted = observed.clone()
+    corrupted[bad] = torch.rand(int(bad.sum()), 3, generator=g, dtype=observed.dtype)
+    start = perturbed(gt_pose(), [0.3, -0.2, 0.2], [0.3, -0.2, 0.3])
+    a0 = torch.tensor([0.0, 0.0])
+    plain = polish_pose(renderer, scene_camera(), start, uv, corrupted, a0, [0], iterations=10)
+    robust = polish_pose(renderer, scene_camera(), start, uv, corrupted, a0, [0], iterations=10, robust_scale=0.05)
+    dt_plain, dr_plain = pose_errors(plain.c2w, gt_pose())
+    dt_robust, dr_robust = pose_errors(robust.c2w, gt_pose())
+    assert dt_robust < 0.5 * dt_plain and dr_robust < dr_plain, (dt_plain, dt_robust, dr_plain, dr_robust)
+    clean = polish_pose(renderer, scene_camera(), gt_pose(), uv, observed, a0, [0], iterations=1, robust_scale=10.0)
+    assert clean.losses[0] == pytest.approx(float(torch.mean((renderer.render_pixels(
+        scene_camera(), torch.as_tensor(gt_pose()), uv, a0, cells=[0])[0] - observed).double() ** 2)), rel=1e-3)
+    with pytest.raises(ValueError, match="refine.polish_robust_scale"):
+        RefineConfig(polish_robust_scale=0.0)
+
+
 def test_polished_preset_is_thorough_with_a_polish():
     assert preset("polished") == preset("thorough").replace(polish_iterations=16)
+    assert preset("robust") == preset("polished").replace(polish_robust_scale=0.1)
     assert preset("thorough").polish_iterations == 0
     for key, value in (("polish_iterations", -1), ("polish_rays", 0), ("polish_appearance_iterations", -2)):
         with pytest.raises(ValueError, match=f"refine.{key}"):

@@ -37,6 +37,13 @@ per-coordinate steps crawl along. From 8 m + 8 deg on eight demo-map test images
 went from 0.23 m / 0.19 deg (thorough) to 0.19 m / 0.15 deg, at 600-850 s per refinement on one
 thread here (20-30 s per polish iteration).
 
+``robust`` is ``polished`` with the polish on Cauchy's cost (scale 0.1 on a pixel's RGB error
+norm, about the demo map's typical error) instead of least squares. Started at the true pose of
+eight demo-map test images, the least-squares polish walks 0.120 m mean away from it, to where
+the map's error is least; the Cauchy one 0.083 m (docs/results/demo-map/floor/). From
+8 m + 8 deg the polished preset ended at 0.127 m / 0.105 deg mean and ``robust`` at
+0.092 m / 0.078 deg, in 433-620 s per refinement on one thread.
+
 On the shared two-core development machine one edge step through a 4x128 cell took 0.12-0.35 s
 with one torch thread (load-dependent): 40-100 s per refinement.
 """
@@ -112,7 +119,10 @@ class RefineConfig:
     refined by Levenberg-Marquardt on ``polish_rays`` fixed random pixels at full bandwidth, with
     the samples per ray the reported residuals use (:mod:`latitude_edge.refine.polish`), the first
     ``polish_appearance_iterations`` moving the appearance alone; it stops early once no damping
-    lowers the error. The same for every method, so the ablation rows stay comparable.
+    lowers the error. ``polish_robust_scale``: ``None`` for least squares, else the Cauchy scale
+    (colour units, on a pixel's RGB error norm) of an iteratively reweighted polish that lets
+    pixels the map renders badly pull less. The same for every method, so the ablation rows stay
+    comparable.
 
     Reporting: residuals before / after on ``eval_rays`` fixed random pixels (``None``:
     ``rays_per_step``) at full bandwidth; the pose is recorded every ``pose_every`` steps.
@@ -153,6 +163,7 @@ class RefineConfig:
     polish_iterations: int = 0
     polish_appearance_iterations: int = 4
     polish_rays: int = 8192
+    polish_robust_scale: float | None = None
     eval_rays: int | None = None
     pose_every: int = 10
     seed: int = 0
@@ -169,7 +180,7 @@ class RefineConfig:
                 _check_int(name, getattr(self, name), 2 if name == "coarse_samples" else (1 if name == "eval_rays" else 0))
         for name in ("lr", "lr_decay_base", "lr_decay_steps", "appearance_lr", "converge_translation_m", "converge_rotation_deg"):
             _check_positive(name, getattr(self, name))
-        for name in ("translation_unit_m", "cell_radius_m", "converge_loss_rel"):
+        for name in ("translation_unit_m", "cell_radius_m", "converge_loss_rel", "polish_robust_scale"):
             if getattr(self, name) is not None:
                 _check_positive(name, getattr(self, name))
         for name, allowed in (("parametrisation", PARAMETRISATIONS), ("schedule", BandSchedule.KINDS),
@@ -246,6 +257,7 @@ PRESETS: dict[str, RefineConfig] = {
 }
 PRESETS["thorough"] = PRESETS["edge"].stretched(3).replace(rays_per_step=512, average_last_steps=90)
 PRESETS["polished"] = PRESETS["thorough"].replace(polish_iterations=16)
+PRESETS["robust"] = PRESETS["polished"].replace(polish_robust_scale=0.1)
 
 
 def preset(name: str, **overrides: Any) -> RefineConfig:

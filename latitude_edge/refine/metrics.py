@@ -25,11 +25,17 @@ def pose_errors(c2w: np.ndarray, c2w_ref: np.ndarray) -> tuple[float, float]:
     return dt, math.degrees(dr)
 
 
-def photometric_mse(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
-                    observed: torch.Tensor, appearance: torch.Tensor, cells: list[int]) -> float:
-    """Photometric MSE (eq. 5: mean over pixels and RGB, colours in [0, 1]) of ``renderer`` at
-    metric DRB ``c2w`` (3, 4) against ``observed`` (N, 3) at pixels ``uv`` (N, 2), at full
-    bandwidth through ``cells``, without gradients."""
+def photometric_residuals(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
+                          observed: torch.Tensor, appearance: torch.Tensor, cells: list[int]) -> torch.Tensor:
+    """Rendered minus observed colour (N, 3), colours in [0, 1], of ``renderer`` at metric DRB
+    ``c2w`` (3, 4) against ``observed`` (N, 3) at pixels ``uv`` (N, 2), at full bandwidth through
+    ``cells``, without gradients."""
     with torch.no_grad():
         rgb, _ = renderer.render_pixels(camera, torch.as_tensor(c2w), uv, appearance, cells=cells)
-    return float(torch.mean((rgb - observed) ** 2))
+    return rgb - observed
+
+
+def photometric_mse(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
+                    observed: torch.Tensor, appearance: torch.Tensor, cells: list[int]) -> float:
+    """Photometric MSE (eq. 5: mean over pixels and RGB) of :func:`photometric_residuals`."""
+    return float(torch.mean(photometric_residuals(renderer, camera, c2w, uv, observed, appearance, cells) ** 2))

@@ -168,13 +168,14 @@ def _polish(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, appea
     uv, observed = sampler.uniform(config.polish_rays)
     cells = renderer.cells_near(c2w[:, 3], radius_m)
     out = polish_pose(renderer, camera, c2w, uv, observed, appearance.tensor(), cells, config.polish_iterations,
-                      config.polish_appearance_iterations)
+                      config.polish_appearance_iterations, config.polish_robust_scale)
     if out.appearance is not None:
         with torch.no_grad():
             appearance.vector.copy_(out.appearance)
     history.polish_losses = out.losses
     notes.append(f"Levenberg-Marquardt polish: {out.accepted} of {out.iterations} iterations accepted, "
-                 f"MSE {out.losses[0]:.6f} -> {out.losses[-1]:.6f} on {uv.shape[0]} pixels")
+                 f"{'MSE' if config.polish_robust_scale is None else 'Cauchy cost'} {out.losses[0]:.6f} -> {out.losses[-1]:.6f} "
+                 f"on {uv.shape[0]} pixels")
     return out.c2w
 
 

@@ -14,6 +14,13 @@ metres, radians and latent units need no weights); accepted when the MSE falls (
 else retried with lambda x 4; the polish ends when no damping lowers the MSE or after the
 iteration budget.
 
+Robust variant (``robust_scale`` c, colour units): the per-pixel squared colour error
+``s = |r|^2`` enters through Cauchy's ``rho(s) = c^2 log(1 + s / c^2)`` instead of ``s``, solved
+by iteratively reweighted least squares (each pixel's rows weighted by ``1 / (1 + s / c^2)`` at
+the linearisation point), so pixels the map renders badly (moved edges, facades it blurred) pull
+less on the pose. The cost is reported per channel (divided by 3), so for errors well below
+``c`` it equals the MSE.
+
 Jacobian: a pixel's colour depends only on its own ray (normalised origin ``o``, unit direction
 ``d``) and the appearance vector, so three reverse passes (one per colour channel) of the
 *sum* of all pixels' colours, with the appearance expanded to one leaf per ray, give every
@@ -31,7 +38,7 @@ import torch
 
 from ..camera import PinholeCamera
 from ..nerf.renderer import MapRenderer, render_rays
-from .metrics import photometric_mse
+from .metrics import photometric_residuals
 from .parametrisation import TangentPose
 
 #: Rays per Jacobian chunk: bounds the autograd graph kept for the three reverse passes.
@@ -42,8 +49,8 @@ _LAMBDA_START, _LAMBDA_MIN, _RETRIES = 1e-3, 1e-6, 8
 @dataclass
 class PolishResult:
     """The polished metric c2w (3, 4) float64 and appearance vector (``None`` when not
-    optimised); ``losses``: the MSE on the polish pixels before the first and after every
-    accepted iteration; ``iterations``: normal equations solved."""
+    optimised); ``losses``: the cost (MSE, or the robust cost) on the polish pixels before the
+    first and after every accepted iteration; ``iterations``: normal equations solved."""
 
     c2w: np.ndarray
     appearance: torch.Tensor | None
@@ -58,25 +65,27 @@ class PolishResult:
 
 def polish_pose(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
                 observed: torch.Tensor, appearance: torch.Tensor, cells: list[int], iterations: int,
-                appearance_iterations: int = 0) -> PolishResult:
+                appearance_iterations: int = 0, robust_scale: float | None = None) -> PolishResult:
     """Polish metric DRB ``c2w`` (3, 4) so that ``renderer``'s colours at pixels ``uv`` (N, 2)
     (centres at +0.5) match ``observed`` (N, 3) in [0, 1], at full bandwidth through ``cells``.
 
     ``appearance``: a 0-d embedding index (kept) or a float vector (appearance_dim,) (polished
     too). The first ``appearance_iterations`` of the ``iterations`` move the vector alone, so
     that a lighting error is not absorbed by the pose. The field must be frozen (no gradients to
-    its weights); the renderer's own samples per ray are used.
+    its weights); the renderer's own samples per ray are used. ``robust_scale``: ``None`` for
+    least squares (eq. 5), else Cauchy's scale on the per-pixel colour error (module docstring).
     """
     optimise_a = appearance.is_floating_point()
     a = appearance.detach().clone() if optimise_a else appearance
     c2w = np.asarray(c2w, np.float64)
-    mse = photometric_mse(renderer, camera, c2w, uv, observed, a, cells)
-    losses, solved = [mse], 0
+    cost = _Cost(renderer, camera, uv, observed, cells, robust_scale)
+    loss = cost(c2w, a)
+    losses, solved = [loss], 0
     lam = _LAMBDA_START
     appearance_left = appearance_iterations if optimise_a else 0
     for _ in range(iterations):
         pose_moves = appearance_left == 0
-        jtj, jtr = _normal_equations(renderer, camera, c2w, uv, observed, a, cells, optimise_a)
+        jtj, jtr = _normal_equations(renderer, camera, c2w, uv, observed, a, cells, optimise_a, robust_scale)
         free = torch.ones(jtr.numel(), dtype=torch.bool)
         free[:6] = pose_moves
         solved += 1
@@ -84,10 +93,10 @@ def polish_pose(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, u
         for _ in range(_RETRIES):
             delta = _damped_step(jtj, jtr, free, lam)
             c2w_new, a_new = _apply(c2w, a, delta, optimise_a)
-            mse_new = photometric_mse(renderer, camera, c2w_new, uv, observed, a_new, cells)
-            if mse_new < mse:
-                c2w, a, mse, lam = c2w_new, a_new, mse_new, max(lam / 3, _LAMBDA_MIN)
-                losses.append(mse)
+            loss_new = cost(c2w_new, a_new)
+            if loss_new < loss:
+                c2w, a, loss, lam = c2w_new, a_new, loss_new, max(lam / 3, _LAMBDA_MIN)
+                losses.append(loss)
                 accepted = True
                 break
             lam *= 4
@@ -125,17 +134,45 @@ def twist_jacobian(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray
 
 
 def _normal_equations(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
-                      observed: torch.Tensor, a: torch.Tensor, cells: list[int],
-                      with_appearance: bool) -> tuple[torch.Tensor, torch.Tensor]:
-    """``J^T J`` (P, P) and ``J^T r`` (P,) float64 over all pixels, in chunks of rays."""
+                      observed: torch.Tensor, a: torch.Tensor, cells: list[int], with_appearance: bool,
+                      robust_scale: float | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``J^T W J`` (P, P) and ``J^T W r`` (P,) float64 over all pixels, in chunks of rays (``W``
+    the identity, or the Cauchy weights of each pixel's three rows)."""
     jtj, jtr = None, None
     for k in range(0, uv.shape[0], _CHUNK_RAYS):
         rgb, jac = twist_jacobian(renderer, camera, c2w, uv[k:k + _CHUNK_RAYS], a, cells, with_appearance)
+        r = (rgb - observed[k:k + _CHUNK_RAYS]).double()
         j = jac.reshape(-1, jac.shape[-1])
-        r = (rgb - observed[k:k + _CHUNK_RAYS]).double().reshape(-1)
-        jtj = j.T @ j if jtj is None else jtj + j.T @ j
-        jtr = j.T @ r if jtr is None else jtr + j.T @ r
+        jw = j if robust_scale is None else j * _cauchy_weights(r, robust_scale).repeat_interleave(3)[:, None]
+        r = r.reshape(-1)
+        jtj = jw.T @ j if jtj is None else jtj + jw.T @ j
+        jtr = jw.T @ r if jtr is None else jtr + jw.T @ r
     return jtj, jtr
+
+
+def _cauchy_weights(r: torch.Tensor, scale: float) -> torch.Tensor:
+    """IRLS weight (N,) of each pixel's residual ``r`` (N, 3) under Cauchy's rho: rho'(s)."""
+    return 1.0 / (1.0 + (r ** 2).sum(1) / scale ** 2)
+
+
+@dataclass
+class _Cost:
+    """The polish's objective at a pose and appearance: the MSE over the fixed pixels, or with
+    ``robust_scale`` the mean Cauchy cost per channel (module docstring)."""
+
+    renderer: MapRenderer
+    camera: PinholeCamera
+    uv: torch.Tensor
+    observed: torch.Tensor
+    cells: list[int]
+    robust_scale: float | None
+
+    def __call__(self, c2w: np.ndarray, a: torch.Tensor) -> float:
+        r = photometric_residuals(self.renderer, self.camera, c2w, self.uv, self.observed, a, self.cells)
+        if self.robust_scale is None:
+            return float(torch.mean(r ** 2))
+        c2 = self.robust_scale ** 2
+        return float(torch.mean(c2 * torch.log1p((r.double() ** 2).sum(1) / c2)) / 3)
 
 
 def _damped_step(jtj: torch.Tensor, jtr: torch.Tensor, free: torch.Tensor, lam: float) -> torch.Tensor:
