@@ -41,8 +41,9 @@ thread here (20-30 s per polish iteration).
 norm, about the demo map's typical error) instead of least squares. Started at the true pose of
 eight demo-map test images, the least-squares polish walks 0.120 m mean away from it, to where
 the map's error is least; the Cauchy one 0.083 m (docs/results/demo-map/floor/). From
-8 m + 8 deg the polished preset ended at 0.127 m / 0.105 deg mean and ``robust`` at
-0.092 m / 0.078 deg, in 433-620 s per refinement on one thread.
+8 m + 8 deg on the eight standard starts the polished preset ended at 0.127 m / 0.105 deg mean
+and ``robust`` at 0.092 m / 0.078 deg, in 433-620 s per refinement on one thread. It sharpens
+a converged start only: of four fresh starts, two did not converge (4.0 and 11.5 m).
 
 On the shared two-core development machine one edge step through a 4x128 cell took 0.12-0.35 s
 with one torch thread (load-dependent): 40-100 s per refinement.
