@@ -6,6 +6,7 @@ import torch
 
 from latitude_edge.refine import RefineConfig, pose_errors, preset, refine_pose
 from latitude_edge.refine.parametrisation import TangentPose
+from latitude_edge.refine.metrics import photometric_mse
 from latitude_edge.refine.polish import polish_pose, twist_jacobian
 from test_refine_scene import build_renderer, gt_pose, observation, one_thread, perturbed, scene_camera  # noqa: F401
 
@@ -105,9 +106,9 @@ def test_a_robust_polish_discounts_pixels_the_map_cannot_explain(scene):
     dt_plain, dr_plain = pose_errors(plain.c2w, gt_pose())
     dt_robust, dr_robust = pose_errors(robust.c2w, gt_pose())
     assert dt_robust < 0.5 * dt_plain and dr_robust < dr_plain, (dt_plain, dt_robust, dr_plain, dr_robust)
-    clean = polish_pose(renderer, scene_camera(), gt_pose(), uv, observed, a0, [0], iterations=1, robust_scale=10.0)
-    assert clean.losses[0] == pytest.approx(float(torch.mean((renderer.render_pixels(
-        scene_camera(), torch.as_tensor(gt_pose()), uv, a0, cells=[0])[0] - observed).double() ** 2)), rel=1e-3)
+    mse = photometric_mse(renderer, scene_camera(), start, uv, observed, a0, [0])
+    wide = polish_pose(renderer, scene_camera(), start, uv, observed, a0, [0], iterations=1, robust_scale=10.0)
+    assert mse > 1e-4 and wide.losses[0] == pytest.approx(mse, rel=1e-3)
     with pytest.raises(ValueError, match="refine.polish_robust_scale"):
         RefineConfig(polish_robust_scale=0.0)
 

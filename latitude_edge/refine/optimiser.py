@@ -173,9 +173,9 @@ def _polish(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, appea
         with torch.no_grad():
             appearance.vector.copy_(out.appearance)
     history.polish_losses = out.losses
+    cost = "MSE" if config.polish_robust_scale is None else "Cauchy cost"
     notes.append(f"Levenberg-Marquardt polish: {out.accepted} of {out.iterations} iterations accepted, "
-                 f"{'MSE' if config.polish_robust_scale is None else 'Cauchy cost'} {out.losses[0]:.6f} -> {out.losses[-1]:.6f} "
-                 f"on {uv.shape[0]} pixels")
+                 f"{cost} {out.losses[0]:.6f} -> {out.losses[-1]:.6f} on {uv.shape[0]} pixels")
     return out.c2w
 
 
