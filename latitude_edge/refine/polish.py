@@ -10,9 +10,9 @@ Variables: a twist ``xi = (v, w)`` (``v`` metres, ``w`` radians, world DRB axes 
 camera centre, the left update of :class:`~latitude_edge.refine.parametrisation.TangentPose`),
 re-linearised at ``xi = 0`` after every accepted step, plus the appearance vector when it is
 optimised. Step: ``(J^T J + lambda diag(J^T J)) delta = -J^T r`` (Marquardt's scaling, so
-metres, radians and latent units need no weights); accepted when the MSE falls (lambda / 3),
-else retried with lambda x 4; the polish ends when no damping lowers the MSE or after the
-iteration budget.
+metres, radians and latent units need no weights); accepted when the cost (the MSE, or the
+robust cost below) falls (lambda / 3), else retried with lambda x 4; the polish ends when no
+damping lowers the cost or after the iteration budget.
 
 Robust variant (``robust_scale`` c, colour units): the per-pixel squared colour error
 ``s = |r|^2`` enters through Cauchy's ``rho(s) = c^2 log(1 + s / c^2)`` instead of ``s``, solved
