@@ -35,7 +35,7 @@ def _options(scene, **changes):
     ({"prior_threads": 1.5}, r"\[localiser.options\] prior_threads: expected an integer >= 1, got 1.5"),
     ({"use_autopilot": "yes"}, r"\[localiser.options\] use_autopilot: expected true or false"),
     ({"speed": 1}, r"\[localiser.options\]: unknown key\(s\) \['speed'\]"),
-    ({"refine_preset": "fast"}, r"\[localiser.options\] refine_preset: expected one of \['edge', 'paper', 'polished', 'robust', 'thorough'\], got 'fast'"),
+    ({"refine_preset": "fast"}, r"\[localiser.options\] refine_preset: expected one of \['edge', 'paper', 'polished', 'robust', 'searched', 'thorough'\], got 'fast'"),
     ({"refine": {"stepz": 3}}, r"\[localiser.options\] refine: unknown key\(s\) \['stepz'\]"),
     ({"refine": {"steps": 0}}, r"\[localiser.options\] refine: refine.steps: expected an integer >= 1, got 0"),
     ({"refine": 5}, r"\[localiser.options\] refine: expected a table, got 5"),

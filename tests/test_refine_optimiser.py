@@ -6,6 +6,7 @@ import pytest
 from latitude_edge.nerf.renderer import MapRenderer
 from latitude_edge.refine import STOP_LOSS_PLATEAU, STOP_MAX_STEPS, STOP_POSE_CONVERGED, RefineConfig, method_config, pose_errors, refine_pose
 from latitude_edge.refine.parametrisation import mean_pose
+from latitude_edge.refine.start_search import turned
 from test_refine_scene import (DIR_BANDS, XYZ_BANDS, build_renderer, gt_pose, observation, one_thread,  # noqa: F401
                                perturbed, scene_camera)
 
@@ -246,3 +247,20 @@ def test_precise_phase_renders_with_the_maps_samples(scene):
     assert [c["samples"] for c in spy.calls] == [(16, 16), (8, 0), (8, 0), (16, 16), (16, 16), (16, 16)]
     with pytest.raises(ValueError, match="refine.precise_from_step: expected an integer >= 0"):
         FAST.replace(precise_from_step=-1)
+
+
+def test_a_start_search_moves_where_the_adam_steps_begin(scene):
+    """With the search on, the first Adam step renders at the searched turn of the start (the
+    twist is still zero there) and a note says so; with it off, at the start itself."""
+    renderer, image = scene
+    start = turned(gt_pose(), 0.0, -4.0)  # looking 4 deg to the right of the truth
+    cfg = method_config("manifold", FAST.replace(steps=2, start_search_deg=6.0, start_search_step_deg=2.0))
+    spy = SpyRenderer(renderer)
+    res = refine_pose(image, scene_camera(), start, spy, cfg)
+    calls = spy.step_calls()  # 49 candidates, then the two Adam steps
+    assert len(calls) == 49 + 2 and all(c["training"] is False and c["frozen"] for c in calls[:49])
+    assert any("start search: turned the start by +0 deg pitch, +4 deg yaw" in n for n in res.notes), res.notes
+    assert np.allclose(calls[49]["c2w"].numpy(), gt_pose(), atol=1e-9)
+    off = SpyRenderer(renderer)
+    res_off = refine_pose(image, scene_camera(), start, off, cfg.replace(start_search_deg=0.0))
+    assert np.allclose(off.step_calls()[0]["c2w"].numpy(), start) and not any("start search" in n for n in res_off.notes)

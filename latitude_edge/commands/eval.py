@@ -64,8 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="refinement budget: edge (default; 300 steps x 256 rays), thorough (edge stretched over "
                              "900 steps x 512 rays, the mean pose of the last 90; about 6x edge's time), polished (thorough, "
                              "then up to 16 Levenberg-Marquardt iterations on 8192 fixed pixels; about 2x thorough's "
-                             "time), robust (polished on Cauchy's cost) or paper (500 steps x 2048 rays x 256+512 "
-                             "samples)")
+                             "time), robust (polished on Cauchy's cost), searched (robust after a search over the start's pitch "
+                             "and yaw) or paper (500 steps x 2048 rays x 256+512 samples)")
     parser.add_argument("--tables", default=",".join(TABLES), metavar="I,II,III,IV", help="tables to run (default all)")
     parser.add_argument("--trials", type=int, metavar="N",
                         help=f"images per initial error / alpha0 in Tables II-IV (default {DEFAULT_TRIALS}; quick {QUICK_TRIALS})")

@@ -1,7 +1,8 @@
 """Photometric pose refinement against a Mega-NeRF map (LATITUDE's optimiser and baselines).
 
 Entry point :func:`refine_pose` (metric DRB c2w in, :class:`RefineResult` out) steered by a
-:class:`RefineConfig` (presets ``paper`` / ``edge`` / ``thorough`` / ``polished`` via :func:`preset`; ablation methods via
+:class:`RefineConfig` (presets ``paper`` / ``edge`` /
+``thorough`` / ``polished`` / ``robust`` / ``searched`` via :func:`preset`; ablation methods via
 :func:`method_config`). Twists are ``(v, w)``; the pose update is ``T = exp(xi) T0``.
 """
 

@@ -45,6 +45,12 @@ the map's error is least; the Cauchy one 0.083 m (docs/results/demo-map/floor/).
 and ``robust`` at 0.092 m / 0.078 deg, in 433-620 s per refinement on one thread. It sharpens
 a converged start only: of four fresh starts, two did not converge (4.0 and 11.5 m).
 
+``searched`` is ``robust`` after a search over the start's pitch and yaw (+-12 deg in 3 deg
+steps, 81 candidates on 512 pixels, :mod:`latitude_edge.refine.start_search`). The two fresh
+starts that ``robust`` lost were shifted and turned the same way (7 m right and looking 7 deg
+right, on the plaza image 000000), which misplaces the view by about twice what either does
+alone; the search turned them by 12 and 9 deg and they ended at 0.13 and 0.04 m.
+
 On the shared two-core development machine one edge step through a 4x128 cell took 0.12-0.35 s
 with one torch thread (load-dependent): 40-100 s per refinement.
 """
@@ -116,6 +122,12 @@ class RefineConfig:
     taken (all of them if fewer), Polyak-Ruppert averaging: with a few hundred rays per step the
     converged iterates wander about the minimum; 0: the last pose.
 
+    Start search (not in the paper): with ``start_search_deg`` > 0, before the appearance warm-up,
+    turns of the initial pose about its camera x and y axes on a grid of ``start_search_step_deg``
+    steps within +-``start_search_deg`` are scored at the first band mask on
+    ``start_search_rays`` fixed random pixels, by a lighting-invariant error, and the refinement
+    starts from the best (:mod:`latitude_edge.refine.start_search`); 0: the initial pose as given.
+
     Polish: with ``polish_iterations`` > 0 that pose (and an optimised appearance vector) is then
     refined by Levenberg-Marquardt on ``polish_rays`` fixed random pixels at full bandwidth, with
     the samples per ray the reported residuals use (:mod:`latitude_edge.refine.polish`), the first
@@ -161,6 +173,9 @@ class RefineConfig:
     converge_loss_rel: float | None = 0.01
     min_steps: int = 0
     average_last_steps: int = 0
+    start_search_deg: float = 0.0
+    start_search_step_deg: float = 3.0
+    start_search_rays: int = 512
     polish_iterations: int = 0
     polish_appearance_iterations: int = 4
     polish_rays: int = 8192
@@ -171,7 +186,8 @@ class RefineConfig:
 
     def __post_init__(self) -> None:
         for name in ("steps", "rays_per_step", "band_update_every", "max_keypoints", "dilation_kernel",
-                     "appearance_candidates", "converge_window", "pose_every", "polish_rays"):
+                     "appearance_candidates", "converge_window", "pose_every", "polish_rays",
+                     "start_search_rays"):
             _check_int(name, getattr(self, name), 1)
         for name in ("dilation_iterations", "min_steps", "seed", "appearance_warmup_steps", "average_last_steps",
                      "polish_iterations", "polish_appearance_iterations"):
@@ -179,8 +195,11 @@ class RefineConfig:
         for name in ("coarse_samples", "fine_samples", "eval_rays", "appearance_index", "precise_from_step"):
             if getattr(self, name) is not None:
                 _check_int(name, getattr(self, name), 2 if name == "coarse_samples" else (1 if name == "eval_rays" else 0))
-        for name in ("lr", "lr_decay_base", "lr_decay_steps", "appearance_lr", "converge_translation_m", "converge_rotation_deg"):
+        for name in ("lr", "lr_decay_base", "lr_decay_steps", "appearance_lr", "converge_translation_m", "converge_rotation_deg",
+                     "start_search_step_deg"):
             _check_positive(name, getattr(self, name))
+        if self.start_search_deg != 0:
+            _check_positive("start_search_deg", self.start_search_deg)
         for name in ("translation_unit_m", "cell_radius_m", "converge_loss_rel", "polish_robust_scale"):
             if getattr(self, name) is not None:
                 _check_positive(name, getattr(self, name))
@@ -259,6 +278,7 @@ PRESETS: dict[str, RefineConfig] = {
 PRESETS["thorough"] = PRESETS["edge"].stretched(3).replace(rays_per_step=512, average_last_steps=90)
 PRESETS["polished"] = PRESETS["thorough"].replace(polish_iterations=16)
 PRESETS["robust"] = PRESETS["polished"].replace(polish_robust_scale=0.1)
+PRESETS["searched"] = PRESETS["robust"].replace(start_search_deg=12.0)
 
 
 def preset(name: str, **overrides: Any) -> RefineConfig:

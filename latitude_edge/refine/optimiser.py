@@ -30,6 +30,7 @@ from .parametrisation import make_parametrisation, mean_pose
 from .pixel_sampling import PixelSampler
 from .polish import polish_pose
 from .result import STOP_MAX_STEPS, RefineHistory, RefineResult
+from .start_search import search_start
 from .stopping import ConvergenceMonitor
 
 #: ``progress(step, loss)`` is called after every step when given; the appearance warm-up's steps
@@ -81,12 +82,20 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
                                        candidates=config.appearance_candidates)
         if appearance.note:
             notes.append(appearance.note)
+        xyz_bands, dir_bands = _band_counts(model, cells)
+        first_xyz_w, first_dir_w = schedule.weights(xyz_bands, 0), schedule.weights(dir_bands, 0)
+        c2w_start = c2w0
+        if config.start_search_deg:
+            uv, observed = sampler.uniform(config.start_search_rays)
+            found = search_start(renderer, camera, c2w0, uv, observed, appearance.tensor(), cells, first_xyz_w,
+                                 first_dir_w, config.start_search_deg, config.start_search_step_deg)
+            c2w_start = found.c2w
+            notes.append(found.note())
         if appearance.trainable() and config.appearance_warmup_steps:
-            xyz_bands, dir_bands = _band_counts(model, cells)
-            _warm_up_appearance(renderer, camera, torch.as_tensor(c2w0), appearance, sampler, cells, config,
-                                schedule.weights(xyz_bands, 0), schedule.weights(dir_bands, 0), progress)
+            _warm_up_appearance(renderer, camera, torch.as_tensor(c2w_start), appearance, sampler, cells, config,
+                                first_xyz_w, first_dir_w, progress)
         initial_residual = residual(c2w0, appearance)
-        pose = make_parametrisation(config.parametrisation, c2w0, config.translation_unit_m or scale)
+        pose = make_parametrisation(config.parametrisation, c2w_start, config.translation_unit_m or scale)
         groups = [{"params": pose.parameters(), "lr": config.lr}]
         if appearance.trainable():
             groups.append({"params": appearance.trainable(), "lr": config.appearance_lr})

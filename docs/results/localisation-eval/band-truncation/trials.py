@@ -9,9 +9,10 @@ METHODs: ``latitude`` (manifold + TDLF) and/or ``manifold`` (default both); FIRS
 position of the first IMAGE for the seeds (default 0), so a later batch of images continues the
 seed sequence of an earlier one; PRESET: the refinement preset (default ``edge``; ``thorough``:
 edge stretched over 900 steps of 512 rays; ``polished``: thorough, then a Levenberg-Marquardt
-polish); ALPHA0: TDLF's first share of the bands (default 0.4;
+polish; ``robust``: polished on Cauchy's cost; ``searched``: robust after a search over the start's
+pitch and yaw); ALPHA0: TDLF's first share of the bands (default 0.4;
 Table IV starts every alpha0 from the same pose). Each row keeps the true and final metric
-DRB c2w (3, 4).
+DRB c2w (3, 4), the photometric residuals at the initial and final pose and the refinement's notes.
 """
 import json
 import sys
@@ -44,6 +45,7 @@ for i, image in enumerate(images, start=first):
         rows.append(dict(image=image, method=method, alpha0=spec.alpha0, seed=seed, initial_m=r.initial_translation_m,
                          initial_deg=r.initial_rotation_deg, final_m=r.final_translation_m,
                          final_deg=r.final_rotation_deg, steps=r.steps, seconds=r.seconds,
+                         initial_residual=r.initial_residual, final_residual=r.final_residual, notes=r.notes,
                          c2w_true=r.c2w_true, c2w_final=r.c2w_final))
         print(json.dumps(rows[-1]), flush=True)
 out_path.write_text(json.dumps({"map": map_dir, "preset": preset_name, "trials": rows}, indent=1))
