@@ -18,6 +18,7 @@ not been fitted yet when the search runs.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,7 @@ class StartSearch:
     """The search's outcome: ``c2w`` metric DRB (3, 4), the start turned by ``pitch_deg`` about
     its camera x axis then ``yaw_deg`` about its y axis (camera x right, y up); ``score`` and
     ``start_score`` the standardised error there and at the unturned start; ``candidates``
-    scored."""
+    scored, in ``seconds``."""
 
     c2w: np.ndarray
     pitch_deg: float
@@ -40,11 +41,13 @@ class StartSearch:
     score: float
     start_score: float
     candidates: int
+    seconds: float
 
     def note(self) -> str:
         """One line for :attr:`RefineResult.notes`."""
         return (f"start search: turned the start by {self.pitch_deg:+g} deg pitch, {self.yaw_deg:+g} deg yaw "
-                f"(standardised error {self.start_score:.4f} -> {self.score:.4f}, {self.candidates} candidates)")
+                f"(standardised error {self.start_score:.4f} -> {self.score:.4f}, {self.candidates} candidates "
+                f"in {self.seconds:.1f} s)")
 
 
 def turned(c2w: np.ndarray, pitch_deg: float, yaw_deg: float) -> np.ndarray:
@@ -78,6 +81,7 @@ def search_start(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, 
     (the unturned start on a tie)."""
     if not half_width_deg > 0 or not step_deg > 0:
         raise ValueError(f"start search: expected a positive half-width and step, got {half_width_deg!r}, {step_deg!r}")
+    t0 = time.perf_counter()
     n = int(math.floor(half_width_deg / step_deg + 1e-9))
     offsets = [k * step_deg for k in range(-n, n + 1)]
 
@@ -91,4 +95,4 @@ def search_start(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, 
     scores = {(p, y): score(p, y) for p in offsets for y in offsets}
     start_score = scores[(0.0, 0.0)]
     (pitch, yaw), best = min(scores.items(), key=lambda kv: (kv[1], abs(kv[0][0]) + abs(kv[0][1])))
-    return StartSearch(turned(c2w, pitch, yaw), pitch, yaw, best, start_score, len(scores))
+    return StartSearch(turned(c2w, pitch, yaw), pitch, yaw, best, start_score, len(scores), time.perf_counter() - t0)
