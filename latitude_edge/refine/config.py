@@ -49,7 +49,11 @@ a converged start only: of four fresh starts, two did not converge (4.0 and 11.5
 steps, 81 candidates on 512 pixels, :mod:`latitude_edge.refine.start_search`). The two fresh
 starts that ``robust`` lost were shifted and turned the same way (7 m right and looking 7 deg
 right, on the plaza image 000000), which misplaces the view by about twice what either does
-alone; the search turned them by 12 and 9 deg and they ended at 0.13 and 0.04 m.
+alone; the search turned them by 12 and 9 deg and they ended at 0.13 and 0.04 m. Over the
+twelve starts ``searched`` ends at 0.106 m / 0.090 deg mean, every one within 0.23 m, where
+``robust`` averaged 1.37 m; on the eight standard starts 0.115 m against ``robust``'s 0.092 m,
+as the search changes every later pixel draw and with them where the polish's minimum lies
+(docs/results/localisation-eval/start-search/). 527-904 s per refinement on one thread here.
 
 On the shared two-core development machine one edge step through a 4x128 cell took 0.12-0.35 s
 with one torch thread (load-dependent): 40-100 s per refinement.
