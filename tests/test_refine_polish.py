@@ -8,7 +8,8 @@ from latitude_edge.refine import RefineConfig, pose_errors, preset, refine_pose
 from latitude_edge.refine.parametrisation import TangentPose
 from latitude_edge.refine.metrics import photometric_mse
 from latitude_edge.refine.polish import polish_pose, twist_jacobian
-from test_refine_scene import build_renderer, gt_pose, observation, one_thread, perturbed, scene_camera  # noqa: F401
+from test_refine_scene import (build_renderer, gt_pose, observation, one_thread, perturbed, sample_pixels,  # noqa: F401
+                               scene_camera)
 
 
 @pytest.fixture(scope="module")
@@ -19,18 +20,12 @@ def scene():
     return renderer, observation(renderer)
 
 
-def _pixels(image: np.ndarray, n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    h, w = image.shape[:2]
-    idx = torch.randperm(h * w, generator=torch.Generator().manual_seed(seed))[:n]
-    uv = torch.stack([(idx % w).double() + 0.5, (idx // w).double() + 0.5], 1)
-    return uv, torch.as_tensor(image.reshape(-1, 3)[idx.numpy()])
-
 
 def test_jacobian_matches_autograd_through_the_pose(scene):
     """The per-ray Jacobian chained to the twist equals the renderer's own autograd Jacobian
     w.r.t. the twist of :class:`TangentPose` and the appearance vector (pixel by pixel)."""
     renderer, image = scene
-    uv, _ = _pixels(image, 48)
+    uv, _ = sample_pixels(image, 48)
     c2w = perturbed(gt_pose(), [0.4, -0.3, 0.2], [0.5, 0.3, -0.4])
     a = torch.tensor([0.1, -0.2])
     rgb, jac = twist_jacobian(renderer, scene_camera(), c2w, uv, a, [0], with_appearance=True)
@@ -50,7 +45,7 @@ def test_jacobian_matches_autograd_through_the_pose(scene):
 
 def test_polish_recovers_a_small_perturbation_and_the_lighting(scene):
     renderer, image = scene
-    uv, observed = _pixels(image, 600)
+    uv, observed = sample_pixels(image, 600)
     start = perturbed(gt_pose(), [0.5, -0.4, 0.3], [0.4, -0.3, 0.5])
     a0 = torch.tensor([0.3, 0.0])  # the observation is lit by row 0 = (0, 0)
     out = polish_pose(renderer, scene_camera(), start, uv, observed, a0, [0], iterations=10, appearance_iterations=2)
@@ -64,7 +59,7 @@ def test_polish_recovers_a_small_perturbation_and_the_lighting(scene):
 
 def test_appearance_iterations_leave_the_pose_and_an_index_is_kept(scene):
     renderer, image = scene
-    uv, observed = _pixels(image, 300)
+    uv, observed = sample_pixels(image, 300)
     start = perturbed(gt_pose(), [0.5, 0.0, 0.0], [0.0, 0.0, 0.3])
     only_a = polish_pose(renderer, scene_camera(), start, uv, observed, torch.tensor([0.3, 0.0]), [0],
                          iterations=2, appearance_iterations=2)
@@ -94,7 +89,7 @@ def test_a_robust_polish_discounts_pixels_the_map_cannot_explain(scene):
     facade looks like to the polish): least squares ends farther from the truth than the Cauchy
     polish, whose cost equals the MSE per channel where the errors are small."""
     renderer, image = scene
-    uv, observed = _pixels(image, 600)
+    uv, observed = sample_pixels(image, 600)
     g = torch.Generator().manual_seed(1)
     bad = torch.rand(600, generator=g) < 0.2
     corrupted = observed.clone()
@@ -126,7 +121,7 @@ def test_polish_at_the_optimum_stops_without_moving(scene):
     """At the true pose and lighting no step lowers the error: one appearance-only and one joint
     attempt, then the polish stops, leaving both unchanged."""
     renderer, image = scene
-    uv, observed = _pixels(image, 300)
+    uv, observed = sample_pixels(image, 300)
     out = polish_pose(renderer, scene_camera(), gt_pose(), uv, observed, torch.tensor([0.0, 0.0]), [0],
                       iterations=10, appearance_iterations=3)
     assert (out.iterations, out.accepted) == (2, 0)

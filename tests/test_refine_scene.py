@@ -122,6 +122,15 @@ def observation(renderer: MapRenderer, appearance: int = 0) -> np.ndarray:
     return rgb
 
 
+def sample_pixels(image: np.ndarray, n: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """``n`` distinct pixels of ``image`` (H, W, 3): their centres ``uv`` (n, 2) float64 (+0.5) and
+    colours (n, 3), drawn with ``seed``."""
+    h, w = image.shape[:2]
+    idx = torch.randperm(h * w, generator=torch.Generator().manual_seed(seed))[:n]
+    uv = torch.stack([(idx % w).double() + 0.5, (idx // w).double() + 0.5], 1)
+    return uv, torch.as_tensor(image.reshape(-1, 3)[idx.numpy()])
+
+
 @pytest.fixture(scope="module", autouse=True)
 def one_thread():
     """One torch thread (autouse here and where imported): on the shared 2-core machine two

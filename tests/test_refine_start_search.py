@@ -7,7 +7,8 @@ import torch
 from latitude_edge.nerf.band_schedules import full_band
 from latitude_edge.refine import RefineConfig, preset
 from latitude_edge.refine.start_search import search_start, standardised_error, turned
-from test_refine_scene import DIR_BANDS, XYZ_BANDS, build_renderer, gt_pose, observation, one_thread, scene_camera  # noqa: F401
+from test_refine_scene import (DIR_BANDS, XYZ_BANDS, build_renderer, gt_pose, observation, one_thread,  # noqa: F401
+                               sample_pixels, scene_camera)
 
 # The true pose turned by -4 deg yaw then -2 deg pitch: turned(START, 2, 4) is the truth again.
 START = turned(turned(gt_pose(), 0.0, -4.0), -2.0, 0.0)
@@ -20,12 +21,6 @@ def renderer():
     r.model.eval()
     return r
 
-
-def _pixels(image: np.ndarray, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    h, w = image.shape[:2]
-    idx = torch.randperm(h * w, generator=torch.Generator().manual_seed(0))[:n]
-    uv = torch.stack([(idx % w).double() + 0.5, (idx // w).double() + 0.5], 1)
-    return uv, torch.as_tensor(image.reshape(-1, 3)[idx.numpy()])
 
 
 def test_turned_keeps_the_centre_and_moves_the_view_up_and_left():
@@ -51,7 +46,7 @@ def test_standardised_error_ignores_a_per_channel_gain_and_offset_only():
 def test_search_undoes_a_turn_whatever_the_lighting(renderer, lighting):
     """Observed under lighting row ``lighting``, scored with row 0: the search finds the turn
     back to the truth on its 2-degree grid."""
-    uv, observed = _pixels(observation(renderer, lighting), 400)
+    uv, observed = sample_pixels(observation(renderer, lighting), 400)
     found = search_start(renderer, scene_camera(), START, uv, observed, torch.tensor(0), [0], full_band(XYZ_BANDS),
                          full_band(DIR_BANDS), half_width_deg=6.0, step_deg=2.0)
     assert (found.pitch_deg, found.yaw_deg, found.candidates) == (2.0, 4.0, 49)
@@ -67,7 +62,7 @@ def test_bad_search_settings_are_rejected(renderer):
         RefineConfig(start_search_step_deg=0.0)
     with pytest.raises(ValueError, match="refine.start_search_rays"):
         RefineConfig(start_search_rays=0)
-    uv, observed = _pixels(observation(renderer), 10)
+    uv, observed = sample_pixels(observation(renderer), 10)
     with pytest.raises(ValueError, match="start search"):
         search_start(renderer, scene_camera(), START, uv, observed, torch.tensor(0), [0], full_band(XYZ_BANDS),
                      full_band(DIR_BANDS), half_width_deg=0.0, step_deg=2.0)
