@@ -121,6 +121,11 @@ CI_FLIGHT = ("--mission", "demo", "--duration", "140", "--camera-render", "live"
 TOLERATED_RULES = {"9"}
 MAX_SILENT_FRACTION = 0.5
 MAX_GAP_S = 30.0
+#: The first fix must come in the flight's first 100 s, leaving 40 s of tracking to check. When it
+#: comes depends on the machine's load, since the camera is rendered live beside the daemon: 23 s
+#: in session 24, and 64 s in a session-27 CI run whose whole suite ran 859 s against the usual
+#: 705-758 s (the same test alone then: passed). A failed global fix costs 20-25 s.
+MAX_FIRST_FIX_S = 100.0
 
 
 def _silence_after_first_fix(report: dict) -> tuple[float, float]:
@@ -141,7 +146,7 @@ def test_ci_flight_with_the_demo_assets(demo_assets: Path, tmp_path: Path) -> No
     report = json.loads((out / "report.json").read_text())
     s = report["summary"]
     assert set(s["violations_by_rule"]) <= TOLERATED_RULES, "\n".join(report["autopilot"]["checker"])
-    assert s["time_to_first_fix_s"] is not None and s["time_to_first_fix_s"] <= 60.0
+    assert s["time_to_first_fix_s"] is not None and s["time_to_first_fix_s"] <= MAX_FIRST_FIX_S
     assert s["poses"] >= 150 and s["latency_ms"]["p95"] <= 150.0
     silent, longest_s = _silence_after_first_fix(report)
     assert silent <= MAX_SILENT_FRACTION and longest_s <= MAX_GAP_S, (silent, longest_s)
