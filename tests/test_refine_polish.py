@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from latitude_edge.refine import RefineConfig, pose_errors, preset, refine_pose
-from latitude_edge.refine.parametrisation import TangentPose
 from latitude_edge.refine.metrics import photometric_mse
+from latitude_edge.refine.parametrisation import TangentPose
 from latitude_edge.refine.polish import polish_pose, twist_jacobian
 from test_refine_scene import (build_renderer, gt_pose, observation, one_thread, perturbed, sample_pixels,  # noqa: F401
                                scene_camera)
@@ -18,7 +18,6 @@ def scene():
     renderer.model.requires_grad_(False)
     renderer.model.eval()
     return renderer, observation(renderer)
-
 
 
 def test_jacobian_matches_autograd_through_the_pose(scene):

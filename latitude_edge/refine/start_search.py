@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from ..camera import PinholeCamera
+from ..geometry import so3_exp
 from ..nerf.renderer import MapRenderer
 
 
@@ -54,11 +55,10 @@ def turned(c2w: np.ndarray, pitch_deg: float, yaw_deg: float) -> np.ndarray:
     """Metric c2w (3, 4) with its rotation turned about its own camera x axis by ``pitch_deg``
     (positive: the view moves up) then its y axis by ``yaw_deg`` (positive: to the left);
     the centre is kept."""
-    a, b = math.radians(pitch_deg), math.radians(yaw_deg)
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(a), -math.sin(a)], [0.0, math.sin(a), math.cos(a)]])
-    ry = np.array([[math.cos(b), 0.0, math.sin(b)], [0.0, 1.0, 0.0], [-math.sin(b), 0.0, math.cos(b)]])
+    turn = so3_exp(torch.tensor([[math.radians(pitch_deg), 0.0, 0.0], [0.0, math.radians(yaw_deg), 0.0]],
+                                dtype=torch.float64)).numpy()
     out = np.array(c2w, dtype=np.float64)
-    out[:, :3] = out[:, :3] @ rx @ ry
+    out[:, :3] = out[:, :3] @ turn[0] @ turn[1]
     return out
 
 
