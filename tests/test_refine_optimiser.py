@@ -264,3 +264,37 @@ def test_a_start_search_moves_where_the_adam_steps_begin(scene):
     off = SpyRenderer(renderer)
     res_off = refine_pose(image, scene_camera(), start, off, cfg.replace(start_search_deg=0.0))
     assert np.allclose(off.step_calls()[0]["c2w"].numpy(), start) and not any("start search" in n for n in res_off.notes)
+
+
+def test_poll_runs_between_every_render_of_every_stage(scene):
+    """The daemon's watchdog and shutdown rely on ``poll()``: with the start search, the appearance
+    warm-up, Adam and the polish all on, no two field evaluations (a coarse and a fine pass make
+    one render) come without a poll between them, and a poll that raises aborts the refinement."""
+    renderer, image = scene
+    cfg = FAST.replace(steps=3, start_search_deg=2.0, start_search_step_deg=2.0, appearance_warmup_steps=2,
+                       polish_iterations=2, polish_appearance_iterations=1, polish_rays=1500, eval_rays=64)
+    passes, polls = [], []
+    hook = renderer.model.register_forward_pre_hook(lambda module, args: passes.append(len(polls)))
+    try:
+        res = refine_pose(image, scene_camera(), START, renderer, cfg, poll=lambda: polls.append(len(passes)))
+    finally:
+        hook.remove()
+    assert any("start search" in n for n in res.notes) and any("polish" in n for n in res.notes), res.notes
+    # passes[i]: polls before field pass i; 9 candidates + 2 residuals + 2 warm-up + 3 Adam renders,
+    # and the polish's costs and 2 Jacobian chunks of its 1500 pixels per iteration
+    per_gap = np.bincount(passes)
+    assert per_gap[0] == 0 and per_gap.max() == 2 and len(polls) >= 9 + 2 + 2 + 3 + 2 * 2, (per_gap, len(polls))
+
+    class Abort(Exception):
+        pass
+
+    for stop_at in (5, len(polls) - 2):  # in the search, in the polish
+        seen = []
+
+        def poll(seen=seen, stop_at=stop_at):
+            seen.append(1)
+            if len(seen) == stop_at:
+                raise Abort
+        with pytest.raises(Abort):
+            refine_pose(image, scene_camera(), START, renderer, cfg, poll=poll)
+        assert len(seen) == stop_at

@@ -106,8 +106,9 @@ def global_fix(image: np.ndarray, camera: PinholeCamera, prior_c2w: np.ndarray, 
                options: PipelineOptions, poll: Callable[[], None],
                gravity: Callable[[], GravityPrior | None] = lambda: None) -> GlobalFix:
     """Globally localise ``image`` (H, W, 3) float32 RGB in [0, 1] of ``camera`` from the metric
-    DRB ``prior_c2w`` (3, 4) (see the module docstring). ``poll()`` runs at least once per
-    refinement step and keyframe chunk (it may raise to abort); ``gravity()`` gives the tilt
+    DRB ``prior_c2w`` (3, 4) (see the module docstring). ``poll()`` runs between the
+    refinement's units of work (:data:`~latitude_edge.refine.optimiser.PollCallback`) and keyframe
+    chunks (it may raise to abort); ``gravity()`` gives the tilt
     prior at the frame's time, if any. Raises :class:`FixRejected`, or ``TilePackError`` for a
     tile near the prior that cannot be loaded."""
     t0 = time.perf_counter()
@@ -117,7 +118,7 @@ def global_fix(image: np.ndarray, camera: PinholeCamera, prior_c2w: np.ndarray, 
                                       f"of the prior position {np.round(prior_c2w[:, 3], 1).tolist()} m (DRB)")
     renderer, keyframe_renderer = view.renderers(tiles)
     t1 = time.perf_counter()
-    refined = refine_pose(image, camera, prior_c2w, renderer, options.refine, progress=lambda step, loss: poll())
+    refined = refine_pose(image, camera, prior_c2w, renderer, options.refine, poll=poll)
     t2 = time.perf_counter()
     appearance = (refined_appearance(refined) if options.keyframe_appearance == APPEARANCE_REFINED
                   else int(options.keyframe_appearance))

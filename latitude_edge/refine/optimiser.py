@@ -36,20 +36,28 @@ from .stopping import ConvergenceMonitor
 #: ``progress(step, loss)`` is called after every step when given; the appearance warm-up's steps
 #: come first, numbered ``-appearance_warmup_steps`` .. ``-1``.
 ProgressCallback = Callable[[int, float], None]
+#: ``poll()`` is called before each unit of work (an Adam step, a residual on the eval pixels, a
+#: start-search candidate, a polish cost or Jacobian chunk), so the longest gap is one render of
+#: ``max(eval_rays, polish_rays)`` pixels; it may raise to abort the refinement (the daemon's
+#: shutdown) and tells the daemon's watchdog the refinement advances.
+PollCallback = Callable[[], None]
 
 
 def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, renderer: MapRenderer,
-                config: RefineConfig = RefineConfig(), progress: ProgressCallback | None = None) -> RefineResult:
+                config: RefineConfig = RefineConfig(), progress: ProgressCallback | None = None,
+                poll: PollCallback | None = None) -> RefineResult:
     """Refine ``c2w_init`` so that renders through ``renderer`` match ``image``.
 
     ``image``: (H, W, 3) float32 RGB in [0, 1], undistorted, H x W = ``camera`` size.
     ``camera``: this image's own pinhole intrinsics (fx != fy allowed). ``c2w_init``: metric
     c2w (3, 4) in the map's DRB frame (camera x right, y up, z back). ``config`` fixes budget,
-    method and stopping. Returns a :class:`RefineResult` with the refined metric c2w.
+    method and stopping. ``progress`` and ``poll``: see :data:`ProgressCallback` and
+    :data:`PollCallback`. Returns a :class:`RefineResult` with the refined metric c2w.
     Deterministic for a given ``config.seed``.
     """
     t_start = time.perf_counter()
     _check_inputs(image, camera, c2w_init)
+    poll = poll if poll is not None else (lambda: None)
     # From ``precise_from_step`` on (and for the reported residuals) the map's own samples per
     # ray: the edge preset's 32+32 biased the converged pose by ~0.6 m on the demo map.
     base = _with_samples(renderer, config)
@@ -75,6 +83,7 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
         cells = renderer.cells_near(c2w0[:, 3], radius)
 
         def residual(c2w: np.ndarray, appearance: Appearance) -> float:
+            poll()
             return photometric_mse(precise, camera, c2w, eval_uv, eval_rgb, appearance.tensor(), cells)
 
         appearance = choose_appearance([model.cells[c] for c in cells], config.appearance,
@@ -88,12 +97,12 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
         if config.start_search_deg:
             uv, observed = sampler.uniform(config.start_search_rays)
             found = search_start(renderer, camera, c2w0, uv, observed, appearance.tensor(), cells, first_xyz_w,
-                                 first_dir_w, config.start_search_deg, config.start_search_step_deg)
+                                 first_dir_w, config.start_search_deg, config.start_search_step_deg, poll)
             c2w_start = found.c2w
             notes.append(found.note())
         if appearance.trainable() and config.appearance_warmup_steps:
             _warm_up_appearance(renderer, camera, torch.as_tensor(c2w_start), appearance, sampler, cells, config,
-                                first_xyz_w, first_dir_w, progress)
+                                first_xyz_w, first_dir_w, progress, poll)
         initial_residual = residual(c2w0, appearance)
         pose = make_parametrisation(config.parametrisation, c2w_start, config.translation_unit_m or scale)
         groups = [{"params": pose.parameters(), "lr": config.lr}]
@@ -113,6 +122,7 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
             xyz_bands, dir_bands = _band_counts(model, cells)
             xyz_w = schedule.weights(xyz_bands, step)
             dir_w = schedule.weights(dir_bands, step)
+            poll()
             loss = _adam_step(optimiser, precise if step >= precise_from else renderer, camera, pose.c2w(),
                               appearance, sampler, cells, config.rays_per_step, xyz_w, dir_w)
             steps_done = step + 1
@@ -143,7 +153,7 @@ def refine_pose(image: np.ndarray, camera: PinholeCamera, c2w_init: np.ndarray, 
         if recent:
             notes.append(f"pose averaged over the last {len(recent)} steps")
         if config.polish_iterations:
-            c2w_final = _polish(precise, camera, c2w_final, appearance, sampler, radius, config, history, notes)
+            c2w_final = _polish(precise, camera, c2w_final, appearance, sampler, radius, config, history, notes, poll)
         final_residual = residual(c2w_final, appearance)
 
     return RefineResult(c2w=c2w_final, stop_reason=stop_reason, steps=steps_done, initial_residual=initial_residual,
@@ -170,14 +180,14 @@ def _adam_step(optimiser: torch.optim.Optimizer, renderer: MapRenderer, camera: 
 
 def _polish(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, appearance: Appearance,
             sampler: PixelSampler, radius_m: float, config: RefineConfig, history: RefineHistory,
-            notes: list[str]) -> np.ndarray:
+            notes: list[str], poll: PollCallback) -> np.ndarray:
     """Levenberg-Marquardt polish of metric ``c2w`` (3, 4) on ``config.polish_rays`` fixed pixels;
     updates an optimised appearance vector in place, records the losses and a note; returns the
     polished c2w."""
     uv, observed = sampler.uniform(config.polish_rays)
     cells = renderer.cells_near(c2w[:, 3], radius_m)
     out = polish_pose(renderer, camera, c2w, uv, observed, appearance.tensor(), cells, config.polish_iterations,
-                      config.polish_appearance_iterations, config.polish_robust_scale)
+                      config.polish_appearance_iterations, config.polish_robust_scale, poll)
     if out.appearance is not None:
         with torch.no_grad():
             appearance.vector.copy_(out.appearance)
@@ -190,11 +200,12 @@ def _polish(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, appea
 
 def _warm_up_appearance(renderer: MapRenderer, camera: PinholeCamera, c2w: torch.Tensor, appearance: Appearance,
                         sampler: PixelSampler, cells: list[int], config: RefineConfig, xyz_w: torch.Tensor,
-                        dir_w: torch.Tensor, progress: ProgressCallback | None) -> None:
+                        dir_w: torch.Tensor, progress: ProgressCallback | None, poll: PollCallback) -> None:
     """Fit the trainable appearance vector alone at the fixed pose ``c2w`` (metric (3, 4)) for
     ``config.appearance_warmup_steps`` Adam steps of ``config.rays_per_step`` pixels."""
     optimiser = torch.optim.Adam(appearance.trainable(), lr=config.appearance_lr)
     for k in range(config.appearance_warmup_steps):
+        poll()
         loss = _adam_step(optimiser, renderer, camera, c2w, appearance, sampler, cells, config.rays_per_step,
                           xyz_w, dir_w)
         if progress is not None:

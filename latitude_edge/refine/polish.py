@@ -31,6 +31,7 @@ implemented for the ``cdist`` of the cell routing). Chained to the twist at ``xi
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,7 +42,8 @@ from ..nerf.renderer import MapRenderer, render_rays
 from .metrics import photometric_residuals
 from .parametrisation import TangentPose
 
-#: Rays per Jacobian chunk: bounds the autograd graph kept for the three reverse passes.
+#: Rays per Jacobian chunk (bounds the autograd graph kept for the three reverse passes) and per
+#: cost chunk (bounds the time between polls).
 _CHUNK_RAYS = 1024
 _LAMBDA_START, _LAMBDA_MIN, _RETRIES = 1e-3, 1e-6, 8
 
@@ -65,7 +67,8 @@ class PolishResult:
 
 def polish_pose(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
                 observed: torch.Tensor, appearance: torch.Tensor, cells: list[int], iterations: int,
-                appearance_iterations: int = 0, robust_scale: float | None = None) -> PolishResult:
+                appearance_iterations: int = 0, robust_scale: float | None = None,
+                poll: Callable[[], None] | None = None) -> PolishResult:
     """Polish metric DRB ``c2w`` (3, 4) so that ``renderer``'s colours at pixels ``uv`` (N, 2)
     (centres at +0.5) match ``observed`` (N, 3) in [0, 1], at full bandwidth through ``cells``.
 
@@ -74,18 +77,21 @@ def polish_pose(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, u
     that a lighting error is not absorbed by the pose. The field must be frozen (no gradients to
     its weights); the renderer's own samples per ray are used. ``robust_scale``: ``None`` for
     least squares (eq. 5), else Cauchy's scale on the per-pixel colour error (module docstring).
+    ``poll()``, when given, runs before each chunk of rays of a cost evaluation or a Jacobian (it
+    may raise to abort).
     """
     optimise_a = appearance.is_floating_point()
     a = appearance.detach().clone() if optimise_a else appearance
     c2w = np.asarray(c2w, np.float64)
-    cost = _Cost(renderer, camera, uv, observed, cells, robust_scale)
+    poll = poll if poll is not None else (lambda: None)
+    cost = _Cost(renderer, camera, uv, observed, cells, robust_scale, poll)
     loss = cost(c2w, a)
     losses, solved = [loss], 0
     lam = _LAMBDA_START
     appearance_left = appearance_iterations if optimise_a else 0
     for _ in range(iterations):
         pose_moves = appearance_left == 0
-        jtj, jtr = _normal_equations(renderer, camera, c2w, uv, observed, a, cells, optimise_a, robust_scale)
+        jtj, jtr = _normal_equations(renderer, camera, c2w, uv, observed, a, cells, optimise_a, robust_scale, poll)
         free = torch.ones(jtr.numel(), dtype=torch.bool)
         free[:6] = pose_moves
         solved += 1
@@ -135,11 +141,12 @@ def twist_jacobian(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray
 
 def _normal_equations(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
                       observed: torch.Tensor, a: torch.Tensor, cells: list[int], with_appearance: bool,
-                      robust_scale: float | None) -> tuple[torch.Tensor, torch.Tensor]:
+                      robust_scale: float | None, poll: Callable[[], None]) -> tuple[torch.Tensor, torch.Tensor]:
     """``J^T W J`` (P, P) and ``J^T W r`` (P,) float64 over all pixels, in chunks of rays (``W``
-    the identity, or the Cauchy weights of each pixel's three rows)."""
+    the identity, or the Cauchy weights of each pixel's three rows), ``poll()`` before each."""
     jtj, jtr = None, None
     for k in range(0, uv.shape[0], _CHUNK_RAYS):
+        poll()
         rgb, jac = twist_jacobian(renderer, camera, c2w, uv[k:k + _CHUNK_RAYS], a, cells, with_appearance)
         r = (rgb - observed[k:k + _CHUNK_RAYS]).double()
         j = jac.reshape(-1, jac.shape[-1])
@@ -166,9 +173,15 @@ class _Cost:
     observed: torch.Tensor
     cells: list[int]
     robust_scale: float | None
+    poll: Callable[[], None]
 
     def __call__(self, c2w: np.ndarray, a: torch.Tensor) -> float:
-        r = photometric_residuals(self.renderer, self.camera, c2w, self.uv, self.observed, a, self.cells)
+        chunks = []
+        for k in range(0, self.uv.shape[0], _CHUNK_RAYS):  # rays render independently: chunking changes no bit
+            self.poll()
+            chunks.append(photometric_residuals(self.renderer, self.camera, c2w, self.uv[k:k + _CHUNK_RAYS],
+                                                self.observed[k:k + _CHUNK_RAYS], a, self.cells))
+        r = torch.cat(chunks)
         if self.robust_scale is None:
             return float(torch.mean(r ** 2))
         c2 = self.robust_scale ** 2

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,12 +74,14 @@ def standardised_error(rendered: torch.Tensor, observed: torch.Tensor) -> float:
 
 def search_start(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, uv: torch.Tensor,
                  observed: torch.Tensor, appearance: torch.Tensor, cells: list[int], xyz_band_weights: torch.Tensor,
-                 dir_band_weights: torch.Tensor, half_width_deg: float, step_deg: float) -> StartSearch:
+                 dir_band_weights: torch.Tensor, half_width_deg: float, step_deg: float,
+                 poll: Callable[[], None] | None = None) -> StartSearch:
     """Score turns of the metric c2w (3, 4) ``c2w`` by pitch and yaw on the grid
     ``-half_width_deg .. +half_width_deg`` in ``step_deg`` steps (each axis), rendering pixels
     ``uv`` (N, 2) through ``cells`` with ``appearance`` and the band weights given (the
     refinement's first mask), against ``observed`` (N, 3) colours in [0, 1]; returns the best
-    (the unturned start on a tie)."""
+    (the unturned start on a tie). ``poll()``, when given, runs before each candidate (it may
+    raise to abort)."""
     if not half_width_deg > 0 or not step_deg > 0:
         raise ValueError(f"start search: expected a positive half-width and step, got {half_width_deg!r}, {step_deg!r}")
     t0 = time.perf_counter()
@@ -86,6 +89,8 @@ def search_start(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, 
     offsets = [k * step_deg for k in range(-n, n + 1)]
 
     def score(pitch: float, yaw: float) -> float:
+        if poll is not None:
+            poll()
         with torch.no_grad():
             rgb, _ = renderer.render_pixels(camera, torch.as_tensor(turned(c2w, pitch, yaw)), uv, appearance,
                                             xyz_band_weights=xyz_band_weights, dir_band_weights=dir_band_weights,
