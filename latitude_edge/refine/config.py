@@ -54,6 +54,8 @@ twelve starts ``searched`` ends at 0.106 m / 0.090 deg mean, every one within 0.
 ``robust`` averaged 1.37 m; on the eight standard starts 0.115 m against ``robust``'s 0.092 m,
 as the search changes every later pixel draw and with them where the polish's minimum lies
 (docs/results/localisation-eval/start-search/). 527-904 s per refinement on one thread here.
+Its polish stays at 8192 pixels: 16384 ended the same twelve at 0.102 m / 0.085 deg, for twice
+the polish's cost.
 
 On the shared two-core development machine one edge step through a 4x128 cell took 0.12-0.35 s
 with one torch thread (load-dependent): 40-100 s per refinement.
