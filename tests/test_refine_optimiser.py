@@ -186,7 +186,7 @@ def test_appearance_warm_up_fits_the_vector_before_the_pose_moves(scene):
     seen = []
     warm = refine_pose(image, scene_camera(), START, renderer, config.replace(appearance_warmup_steps=20),
                        progress=lambda step, loss: seen.append(step))
-    assert seen == list(range(-20, 1))  # the warm-up reports progress too (the daemon's watchdog)
+    assert seen == list(range(-20, 1))  # the warm-up's steps are reported too
     warm_up = renderer.step_calls()[:20]
     assert len(renderer.step_calls()) == 21 and all(np.allclose(c["c2w"].numpy(), START) for c in warm_up)
     assert warm.initial_residual < 0.7 * cold.initial_residual, (warm.initial_residual, cold.initial_residual)

@@ -37,9 +37,9 @@ from .stopping import ConvergenceMonitor
 #: come first, numbered ``-appearance_warmup_steps`` .. ``-1``.
 ProgressCallback = Callable[[int, float], None]
 #: ``poll()`` is called before each unit of work (an Adam step, a residual on the eval pixels, a
-#: start-search candidate, a polish cost or Jacobian chunk), so the longest gap is one render of
-#: ``max(eval_rays, polish_rays)`` pixels; it may raise to abort the refinement (the daemon's
-#: shutdown) and tells the daemon's watchdog the refinement advances.
+#: start-search candidate, a 1024-ray chunk of a polish cost or Jacobian), so the longest gap is
+#: one such unit; it may raise to abort the refinement (the daemon's shutdown) and tells the
+#: daemon's watchdog the refinement advances.
 PollCallback = Callable[[], None]
 
 
