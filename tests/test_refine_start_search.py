@@ -22,7 +22,6 @@ def renderer():
     return r
 
 
-
 def test_turned_keeps_the_centre_and_moves_the_view_up_and_left():
     c2w = gt_pose()
     up, right = c2w[:, 1], c2w[:, 0]

@@ -84,13 +84,13 @@ def search_start(renderer: MapRenderer, camera: PinholeCamera, c2w: np.ndarray, 
     raise to abort)."""
     if not half_width_deg > 0 or not step_deg > 0:
         raise ValueError(f"start search: expected a positive half-width and step, got {half_width_deg!r}, {step_deg!r}")
+    poll = poll if poll is not None else (lambda: None)
     t0 = time.perf_counter()
     n = int(math.floor(half_width_deg / step_deg + 1e-9))
     offsets = [k * step_deg for k in range(-n, n + 1)]
 
     def score(pitch: float, yaw: float) -> float:
-        if poll is not None:
-            poll()
+        poll()
         with torch.no_grad():
             rgb, _ = renderer.render_pixels(camera, torch.as_tensor(turned(c2w, pitch, yaw)), uv, appearance,
                                             xyz_band_weights=xyz_band_weights, dir_band_weights=dir_band_weights,

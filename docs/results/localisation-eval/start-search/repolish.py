@@ -4,10 +4,9 @@ Run from the repository root, one thread:
 
     python docs/results/localisation-eval/start-search/repolish.py STATES.json OUT.json IMAGE@START[,...] [NAME=VALUE ...]
 
-e.g. ``polish_rays=16384`` or ``polish_iterations=40``. With no override it reproduces the committed
+integer settings, e.g. ``polish_rays=16384`` or ``polish_iterations=40``. With no override it reproduces the committed
 `searched` trial. Each row keeps the true and final metric DRB c2w, the polish's losses and note.
 """
-import base64
 import json
 import sys
 import time
@@ -16,34 +15,28 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from latitude_edge.dataset import load_dataset
-from latitude_edge.evaluation.plan import TrialSpec
-from latitude_edge.evaluation.runner import TrialRunner, trial_config
-from latitude_edge.maps.tile_pack import load_map
+from latitude_edge.evaluation.runner import trial_config
 from latitude_edge.refine import optimiser
 from latitude_edge.refine.appearance import Appearance
-from latitude_edge.refine.config import preset
 from latitude_edge.refine.metrics import pose_errors
 from latitude_edge.refine.pixel_sampling import PixelSampler
 from latitude_edge.refine.result import RefineHistory
+from searched_trial import generator_state, searched_runner, trial_spec
 
-torch.set_num_threads(1)
 states = json.loads(Path(sys.argv[1]).read_text())["trials"]
 out_path, picks = Path(sys.argv[2]), sys.argv[3].split(",")
 overrides = {name: int(value) for name, value in (arg.split("=") for arg in sys.argv[4:])}
-_, renderer = load_map("latitude_edge/assets/demo/map")
-runner = TrialRunner(load_dataset(Path("runs/testflight-seed0"), ("test",)), renderer, preset("searched"))
+runner = searched_runner()
+renderer = runner.renderer
 rows = json.loads(out_path.read_text())["trials"] if out_path.exists() else []
 for pick in picks:
     st = next(s for s in states if f"{s['image']}@{s['start']}" == pick)
-    spec = TrialSpec(f"IV/8 m + 8 deg/latitude/{st['image']}", "IV", "8 m + 8 deg", "latitude", st["image"], st["seed"],
-                     direction="horizontal", translation_m=8.0, rotation_deg=8.0, alpha0=0.4)
-    config = trial_config(spec, preset("searched")).replace(**overrides)
+    config = trial_config(trial_spec(st["image"], st["seed"]), runner.base).replace(**overrides)
     image, camera, _ = runner._image(st["image"])
     generator = torch.Generator().manual_seed(config.seed)
     sampler = PixelSampler(image, config.sampling, generator, detector=config.keypoints, max_keypoints=config.max_keypoints,
                            kernel=config.dilation_kernel, iterations=config.dilation_iterations)
-    generator.set_state(torch.frombuffer(bytearray(base64.b64decode(st["generator"])), dtype=torch.uint8))
+    generator.set_state(generator_state(st["generator"]))
     c2w0 = np.asarray(st["c2w"], np.float64)
     appearance = Appearance("optimise", vector=torch.tensor(st["appearance"], dtype=torch.float32).requires_grad_(True))
     notes, history = [], RefineHistory(pose_steps=[-1], poses=[c2w0])
